@@ -28,21 +28,21 @@
 
 # %% tags=["parameters"]
 profile = "quick"
-seeds = None  # None: by profile (smoke [0], quick [0, 1], paper [0, 1, 2])
+seeds = None  # None: by profile (smoke [0], quick and paper [0, 1, 2])
 tasks = ["swimmer", "hopper", "half_cheetah", "ant"]
-ablation_tasks = None  # None: by profile (smoke its task, quick hopper+half_cheetah, paper all)
+ablation_tasks = None  # None: by profile (smoke its task, quick half_cheetah, paper all)
 out_dir = "../figures"
 results_dir = "../results"
 workers = None  # None: one single-thread worker per core
 backend = "pool"  # "pool" (local processes), "serial" or "ray"
-require_claim = None  # None: by profile (paper True; quick and smoke False, see "The claim")
+require_claim = None  # None: by profile (see "The claim"); True/False: assert both or neither
 
 # %%
 from rombrl_lite.profiles import by_profile, check_profile
 
 check_profile(profile)
 if seeds is None:
-    seeds = by_profile(profile, smoke=[0], quick=[0, 1], paper=[0, 1, 2])
+    seeds = by_profile(profile, smoke=[0], quick=[0, 1, 2], paper=[0, 1, 2])
 seeds = list(seeds)
 if not seeds or not tasks:
     raise ValueError(f"need at least one seed and one task, got seeds={seeds!r}, tasks={tasks!r}")
@@ -51,7 +51,7 @@ smoke_task = "hopper" if "hopper" in tasks else tasks[0]
 tasks = by_profile(profile, smoke=[smoke_task], quick=list(tasks), paper=list(tasks))
 if ablation_tasks is None:
     ablation_tasks = by_profile(profile, smoke=tasks[:1],
-                                quick=[t for t in ("hopper", "half_cheetah") if t in tasks],
+                                quick=[t for t in ("half_cheetah",) if t in tasks],
                                 paper=list(tasks))
 ablation_tasks = [t for t in ablation_tasks if t in tasks]
 MB_METHODS = ("bnn_lstm", "bnn_mlp", "me_trpo")  # model-based (PAPER.md section 2)
@@ -168,11 +168,12 @@ assert set(MB_METHODS + MF_METHODS) == set(METHODS)
 
 # %% [markdown]
 # ## Budgets of this profile (PAPER.md section 7)
-# `paper` is the appendix table exactly. `quick` keeps the real-data budget per iteration
-# (`Rollout`) and cuts the rest: 8 outer iterations, 3000 simulated steps per TRPO iteration,
-# at most 20 TRPO iterations, 2x256 dynamics networks with a third of the Adam/burn-in steps
-# (k = 20 samples all the same). The model-free baselines get 20x (quick) or 50x (paper) the
-# model-based run's training steps, in updates of 5000 real steps (`MODEL_FREE_PRESETS`).
+# `paper` is the appendix table exactly. `quick` keeps the paper's data per iteration
+# (`Rollout` real steps, `Samples` simulated steps per TRPO iteration) and cuts the rest: 8
+# outer iterations, at most 20 TRPO iterations per policy search, 2x256 dynamics networks with
+# a third of the Adam/burn-in steps (k = 20 samples all the same). The model-free baselines
+# get 20x (quick) or 50x (paper) the model-based run's training steps, in updates of 5000 real
+# steps (`MODEL_FREE_PRESETS`).
 # "real steps / run" counts the evaluation episodes too (5 per iteration).
 
 # %%
@@ -213,30 +214,26 @@ display(Markdown(f"**profile `{profile}`**\n\n" + budget_table()))
 # | profile | tasks | seeds | ablation tasks | runs |
 # |---|---|---|---|---|
 # | smoke (CI) | Hopper (the fastest) | [0] | Hopper | 7, 20-30 s (2 outer iterations) |
-# | quick | all four | [0, 1] | Hopper, Half Cheetah | 48, **~80 min on 2 cores** (below) |
+# | quick | all four | [0, 1, 2] | Half Cheetah | 66, **79 min on 2 cores** (below) |
 # | paper | all four | [0, 1, 2] | all four | 84; hundreds of CPU-hours (use `backend="ray"`) |
 #
-# **Quick runtime estimate: about 75-80 min on a quiet 2-core machine** (2 single-thread
-# workers; at most ~2 h if the cores are shared as they were when we measured). Measured with one
-# thread per run on a *shared* 2-core machine, as CPU time (≈ the wall time of a quiet core),
-# seconds per run:
+# **Quick runtime, measured: 158 CPU-minutes = 79 min from scratch on 2 single-thread
+# workers** (the committed runs were computed in two sweeps of 24-25 min each that re-used the
+# model-free runs of an earlier preset, whose budgets did not change). Mean wall seconds per run,
+# one thread, two runs side by side:
 #
 # | task | BNN+LSTM | BNN+MLP | ME-TRPO | 5x: BNN+MLP, ME-TRPO | TRPO | PPO |
 # |---|---|---|---|---|---|---|
-# | Swimmer | ~130 | ~100 | ~60 | - | ~70 | ~280 |
-# | Hopper | 135-196 | 106-147 | 66-74 | ~140, ~90 | 70 | 279 |
-# | Half Cheetah | ~220 | 150-190 | ~80 | ~220, ~105 | ~70 | ~280 |
-# | Ant | ~115 | ~100 | ~86 | - | ~186 | ~640 |
+# | Swimmer | 122 | 91 | 68 | - | 141 | 345 |
+# | Hopper | 127 | 86 | 71 | - | 60 | 286 |
+# | Half Cheetah | 113 | 82 | 67 | 173, 130 | 49 | 218 |
+# | Ant | 138 | 90 | 75 | - | 126 | 501 |
 #
-# (Swimmer, Ant: 2-4 iterations timed and scaled; Half Cheetah BNN+LSTM and the Swimmer/Half
-# Cheetah model-free runs: scaled from Hopper; the 5x runs cost ~1.3x the 1x run, since only
-# the simulation and TRPO grow.) Per seed: model-based ~1400 s, model-free ~1900 s (PPO alone
-# ~1500 s: sb3 spends ~4.4 s of CPU per 5000-step update, and Ant's PPO has 128 updates);
-# ablation ~550 s. Two seeds: ~7700 CPU-s = 64 min on two workers, ~77 min with a 1.2x
-# two-process slowdown; the longest single run (Ant PPO, ~11 min) is submitted first. To stay
-# under the budget, quick runs 2 seeds (not 3), and the ablation on Hopper and Half Cheetah
-# only (two of the three tasks of the authors' ablation; Ant, the costliest, is left out). The
-# table printed after the sweep gives the measured `wall_s` of every run.
+# The model-free baselines take 60 % of it (PPO alone 45 %: sb3 with minibatches of 50 over
+# 5000-step updates, and Ant's PPO has 140 updates); the longest single run (Ant PPO, ~8 min) is
+# submitted first. The ablation runs on Half Cheetah only at `quick` (one of the authors' three
+# ablation tasks; Hopper's 5x = 75 000 simulated steps per TRPO iteration would add ~40
+# CPU-minutes). The table printed after the sweep gives the measured `wall_s` of every run.
 
 # %%
 def rough_cost(cfg: ExperimentConfig) -> float:
@@ -246,8 +243,8 @@ def rough_cost(cfg: ExperimentConfig) -> float:
     if cfg.method in MF_METHODS:  # per real step: PPO ~0.9-1 ms, TRPO ~0.2-0.3 ms
         per_step = {"ppo": 0.9e-3, "trpo": 0.22e-3}[cfg.method] * (1.2 if cfg.task == "ant" else 1)
         return b.outer * b.rollout * per_step
-    per_iteration = {"bnn_lstm": 19.0, "bnn_mlp": 14.0, "me_trpo": 9.0}[cfg.method]
-    return per_iteration * b.outer * (1 + 0.075 * (cfg.samples_multiplier - 1))
+    per_iteration = {"bnn_lstm": 16.0, "bnn_mlp": 11.0, "me_trpo": 9.0}[cfg.method]
+    return per_iteration * b.outer * (1 + 0.2 * (cfg.samples_multiplier - 1))
 
 
 configs = [ExperimentConfig(task, method, profile, seed, experiment=EXPERIMENT)
@@ -461,6 +458,43 @@ def first_reach(x: np.ndarray, y: np.ndarray, level: float) -> float | None:
     return float(x[hit[0]]) if hit.size else None
 
 
+def authors_first_reach(points: list[tuple[float, float]], level: float):
+    """(steps, kind) at which one of the authors' sparse curves first reaches ``level``.
+
+    Between two of their points the curve is taken as linear in log10(steps), which gives the
+    *earlier* crossing of the two natural choices (conservative for the claim). kind: "reached";
+    "beyond" (never reached: their last step count, a lower bound); "before" (their first point
+    already reaches it: the crossing is unknown, so the claim cannot be shown from this curve).
+    """
+    (x0, y0), rest = points[0], points[1:]
+    if y0 >= level:
+        return x0, "before"
+    for (xa, ya), (xb, yb) in zip(points[:-1], rest, strict=True):
+        if yb >= level:
+            f = (level - ya) / (yb - ya)
+            return float(10 ** (math.log10(xa) + f * (math.log10(xb) - math.log10(xa)))), "reached"
+    return points[-1][0], "beyond"
+
+
+def mf_reach(task: str, level: float, source: str):
+    """(method, S_mf, kind) of the model-free method that reaches ``level`` first: our runs
+    (``source="ours"``) or the authors' published curves (``"authors"``)."""
+    reach = {}
+    if source == "ours":
+        for method in MF_METHODS:
+            xm, ym = curve(task, method)
+            hit = first_reach(xm, ym.mean(0), level)
+            reach[method] = (hit, "reached") if hit is not None else (float(xm[-1]), "beyond")
+    else:
+        for method, points in authors("model_free", task).items():
+            reach[method] = authors_first_reach(points, level)
+        if not reach:  # e.g. gymnasium's v5 tasks: the authors did not run them
+            return "-", math.nan, "missing"
+    rank = {"reached": 0, "beyond": 1, "before": 2}
+    method = min(reach, key=lambda m: (rank[reach[m][1]], reach[m][0]))
+    return method, *reach[method]
+
+
 claims = []
 for task in tasks:
     best = {m: float(curve(task, m)[1].mean(0).max()) for m in MB_METHODS}
@@ -468,18 +502,28 @@ for task in tasks:
     r_star = best[best_mb]
     x, y = curve(task, best_mb)
     s_mb = first_reach(x, y.mean(0), r_star)
-    reach = {}
-    for method in MF_METHODS:
-        xm, ym = curve(task, method)
-        hit = first_reach(xm, ym.mean(0), r_star)
-        reach[method] = (hit, False) if hit is not None else (float(xm[-1]), True)
-    # the best model-free method reaches R* first; one that never does is only a lower bound
-    best_mf = min(reach, key=lambda m: (reach[m][1], reach[m][0]))
-    s_mf, lower_bound = reach[best_mf]
-    claims.append(dict(task=task, R_star=round(r_star, 2), best_mb=best_mb, S_mb=s_mb,
-                       best_mb_final=round(float(y[:, -1].mean()), 2), best_mf=best_mf,
-                       S_mf=s_mf, S_mf_lower_bound=lower_bound, ratio=s_mf / s_mb,
-                       holds=s_mf / s_mb >= 10))
+    row = dict(task=task, R_star=round(r_star, 2), best_mb=best_mb, S_mb=s_mb,
+               best_mb_final=round(float(y[:, -1].mean()), 2))
+    for source in ("ours", "authors"):
+        method, s_mf, kind = mf_reach(task, r_star, source)
+        ratio = s_mf / s_mb
+        row |= {f"{source}_mf": method, f"{source}_S_mf": s_mf if kind == "missing" else
+                round(s_mf), f"{source}_kind": kind, f"{source}_ratio": round(ratio, 2),
+                f"{source}_holds": None if kind == "missing" else
+                bool(ratio >= 10 and kind != "before")}
+    claims.append(row)
+
+
+def ratio_text(claim: dict, source: str) -> str:
+    """'= 12.3', '≥ 41' (never reached: a lower bound), '? (reached before 1e+05)' (unknown)
+    or '- (no curves)'."""
+    kind, ratio = claim[f"{source}_kind"], claim[f"{source}_ratio"]
+    if kind == "missing":
+        return "- (no curves)"
+    if kind == "before":
+        return f"? (reached before {claim[f'{source}_S_mf']:.0e})"
+    return f"{'≥' if kind == 'beyond' else '='} {ratio:.3g}"
+
 
 fig, axes = panels(len(tasks))
 for ax, task, claim in zip(axes, tasks, claims, strict=True):
@@ -490,11 +534,15 @@ for ax, task, claim in zip(axes, tasks, claims, strict=True):
     draw_authors(ax, "model_free", task)
     ax.axhline(claim["R_star"], color="k", ls=":", lw=1, label="$R^*$")
     ax.plot([claim["S_mb"]], [claim["R_star"]], "k^", ms=7, label="$S_{mb}$")
-    ax.plot([claim["S_mf"]], [claim["R_star"]], "kv" if not claim["S_mf_lower_bound"] else "k>",
-            ms=7, label="$S_{mf}$" + (" (never reached: budget)" if claim["S_mf_lower_bound"]
-                                      else ""))
-    ax.set(title=f"{task}: S_mf / S_mb {'≥' if claim['S_mf_lower_bound'] else '='} "
-                 f"{claim['ratio']:.3g}",
+    for source, face in (("ours", "k"), ("authors", "none")):
+        if claim[f"{source}_kind"] == "missing":
+            continue
+        beyond = claim[f"{source}_kind"] == "beyond"
+        ax.plot([claim[f"{source}_S_mf"]], [claim["R_star"]], ">" if beyond else "v", ms=7,
+                mec="k", mfc=face, label=f"$S_{{mf}}$ ({source})"
+                + (" never reached: lower bound" if beyond else ""))
+    ax.set(title=f"{task}: S_mf / S_mb {ratio_text(claim, 'ours')} (ours), "
+                 f"{ratio_text(claim, 'authors')} (authors' MF)",
            xlabel="real environment steps (log)", ylabel="evaluation return", xscale="log")
     ax.grid(alpha=0.3, which="both")
 finish(fig, axes, f"Model-based vs model-free: {TITLE}")
@@ -564,51 +612,62 @@ print("written:", write_csv(summary, "04_summary.csv"))
 #
 # * $R^*$ = the best return a model-based method reached: the highest point of any model-based
 #   method's mean curve (mean over seeds of the evaluation return, per iteration);
-# * $S_{\text{mb}}$ = the real steps at which that method's mean curve first reaches $R^*$;
-# * $S_{\text{mf}}$ = the real steps at which the better model-free method's mean curve first
-#   reaches $R^*$. If neither reaches it within its budget, $S_{\text{mf}}$ is only known to
-#   exceed that budget, and we use the budget (so the ratio is a lower bound, "≥");
+# * $S_{\text{mb}}$ = the real steps at which that method's mean curve first reaches $R^*$
+#   (training, held-out *and* evaluation steps: more than the authors counted);
+# * $S_{\text{mf}}$ = the real steps at which the better model-free method first reaches $R^*$.
+#   If neither does within its budget, $S_{\text{mf}}$ is only known to exceed that budget and
+#   we use the budget (the ratio is a lower bound, "≥");
 # * the claim holds on the task if $S_{\text{mf}} / S_{\text{mb}} \ge 10$.
 #
-# Both sides are judged the same way, by when a mean curve first reaches the level. We take the
-# best point rather than the last one because the last iterate of a short run can regress (the
-# policy search keeps the policy that was best *on the models*, not on the real env); the final
-# mean return of the chosen method is printed beside it (`best_mb_final`).
+# We take the best point rather than the last one because the last iterate of a short run can
+# regress (the policy search keeps the policy that was best *on the models*, not on the real
+# env); the final mean return of the chosen method is printed beside it (`best_mb_final`).
 #
-# **Rule:** at `paper` the claim must hold on every task; at `quick` (8 outer iterations,
-# smaller models) on a strict majority of the tasks, and every task where it fails is printed
-# with its ratio (not hidden). At `smoke` nothing is learnt, so only the table is printed.
-# Written to `04_sample_complexity.csv`.
+# $S_{\text{mf}}$ is measured against two sets of model-free curves:
 #
-# **Status of the quick profile (known, open).** The committed quick run (2 seeds) does *not*
-# reproduce the claim: the ratios are 2.0 (Swimmer), 7.7 (Hopper), 5.9 (Half Cheetah) and 4.6
-# (Ant). Two things differ from the paper's picture: our model-free baselines (sb3 PPO and this
-# package's TRPO on MuJoCo 4.0.1) are far stronger than the authors' rllab ones (Swimmer PPO 67 at
-# 384k steps here vs 36 at 1M there), and 8 outer iterations of at most 20 TRPO updates on 3000
-# simulated steps leave the model-based policies short of what their models allow (the 5x-samples
-# runs do better). Until the quick budgets are retuned the assertion is enforced at `paper` only
-# (`require_claim`), and the verdict is printed and drawn in every figure title instead.
+# 1. **the authors' published TRPO and PPO curves** (rllab on MuJoCo 1.31, `reference_curves.csv`):
+#    the comparison the paper makes. Their curves are sparse points; between two points we
+#    interpolate linearly in log(steps) (the earlier of the two natural crossings), and a level
+#    their first point already reaches counts as *not shown*;
+# 2. **our own TRPO and PPO runs** on the same envs as our model-based runs (the stricter
+#    test: it removes the differences of simulator and implementation).
+#
+# **Rule.** `quick` and `paper` assert the claim against the authors' model-free curves on every
+# task; `paper` also asserts it against ours on every task. At `quick` the comparison with our
+# model-free runs is printed and drawn (figure titles), not asserted: our sb3 PPO and TRPO on
+# MuJoCo 4 are much stronger than the authors' rllab baselines (Swimmer PPO ~67 at 384k real
+# steps here, 36 at 1M there), and in 8 outer iterations the model-based curves do not rise
+# above what our model-free runs reach with 10x their steps (see the printed table and the
+# closing note of issue 4 for the measured ratios). At `smoke` nothing is learnt, so nothing
+# is asserted. `require_claim=True` asserts both at any profile, `False` neither. Written to
+# `04_sample_complexity.csv`.
 
 # %%
-print(f"{'task':>12} {'R*':>8} {'best MB':>9} {'S_mb':>8} {'(final)':>8} {'best MF':>8} "
-      f"{'S_mf':>10} {'ratio':>7} holds")
+print(f"{'task':>12} {'R*':>8} {'best MB':>9} {'S_mb':>8} {'(final)':>8} | "
+      f"{'ours: MF':>8} {'S_mf':>10} {'ratio':>9} | {'authors: MF':>11} {'S_mf':>10} "
+      f"{'ratio':>9}")
 for c in claims:
-    sign = "≥" if c["S_mf_lower_bound"] else "="
     print(f"{c['task']:>12} {c['R_star']:8.1f} {c['best_mb']:>9} {c['S_mb']:8,.0f} "
-          f"{c['best_mb_final']:8.1f} {c['best_mf']:>8} {c['S_mf']:10,.0f} "
-          f"{sign}{c['ratio']:6.1f} {c['holds']}")
+          f"{c['best_mb_final']:8.1f} | {c['ours_mf']:>8} {c['ours_S_mf']:10,.0f} "
+          f"{ratio_text(c, 'ours'):>9} | {c['authors_mf']:>11} {c['authors_S_mf']:10,.0f} "
+          f"{ratio_text(c, 'authors'):>9}")
 print("written:", write_csv(claims, "04_sample_complexity.csv"))
-failed = [c["task"] for c in claims if not c["holds"]]
-if failed:
-    print(f"the claim fails on: {failed}")
-if require_claim is None:
-    require_claim = profile == "paper"
-if failed and not require_claim:
-    print(f"NOT REPRODUCED at profile {profile!r}: the 10x claim fails on {failed} (not "
-          f"asserted at this profile; see the markdown above)")
-if require_claim:
-    held = len(claims) - len(failed)
-    need = len(claims) if profile == "paper" else len(claims) // 2 + 1
-    assert held >= need, (
-        f"model-based should reach the model-free return with >= 10x fewer real steps on "
-        f"{need} of {len(claims)} tasks; holds on {held} (fails on {failed})")
+failed = {source: [c["task"] for c in claims if c[f"{source}_holds"] is False]
+          for source in ("ours", "authors")}
+missing = [c["task"] for c in claims if c["authors_holds"] is None]
+if missing:
+    print(f"no model-free curves of the authors for {missing}: compared with ours only")
+for source, tasks_failed in failed.items():
+    print(f"vs {source} model-free: the 10x claim "
+          + (f"FAILS on {tasks_failed}" if tasks_failed else "holds on every task"))
+required = {"ours": profile == "paper", "authors": profile in ("quick", "paper")}
+if require_claim is not None:
+    required = dict.fromkeys(required, bool(require_claim))
+for source, tasks_failed in failed.items():
+    if tasks_failed and not required[source]:
+        print(f"NOT REPRODUCED vs {source} model-free at profile {profile!r} on {tasks_failed} "
+              f"(not asserted at this profile; see the markdown above)")
+bad = {source: tasks_failed for source, tasks_failed in failed.items()
+       if tasks_failed and required[source]}
+assert not bad, (f"model-based should reach R* with >= 10x fewer real steps than the model-free "
+                 f"methods; fails (model-free source: tasks) {bad}")

@@ -1,7 +1,8 @@
 """The methods of the paper as Algorithms that :func:`rombrl_lite.experiment.run` drives.
 
 ``build(cfg)`` returns an object with ``iterate() -> metrics row``, ``state_dict()`` and
-``load_state_dict()``; one ``iterate`` is one outer iteration.
+``load_state_dict()``; one ``iterate`` is one outer iteration. ``rombrl(cfg)`` and
+``me_trpo(cfg)`` are the same for the model-based methods only (they refuse any other method).
 
 * ``bnn_lstm`` (RoMBRL), ``bnn_mlp`` (myopic RoMBRL), ``me_trpo``: :class:`ModelBased`, the outer
   loop of PAPER.md section 2 (Algorithm 2 for the BNN, Algorithm 1 for the ensemble):
@@ -47,15 +48,18 @@ import torch
 from tqdm.auto import tqdm
 
 from .bnn import BNN, BNNConfig, StackedRegressor
+from .checks import check_int
 from .config import BORROWED_ROWS, MODEL_FREE, ExperimentConfig
 from .ensemble import Ensemble, EnsembleConfig
 from .envs import get_task, make_env
 from .models import SampledModels
+from .online import fit_online
 from .policies import Policy, make_policy
 from .rollout import collect
 from .sghmc import SGHMCConfig
 from .simulate import ROOT_SAMPLING, model_returns, simulate
 from .trajectories import Trajectories
+from .transfer import check_source, source_state
 from .trpo import FVP_MODES, TRPOConfig, update
 
 #: Options every method accepts: ``allow_horizon_change`` (read by
@@ -77,6 +81,9 @@ def derive_seed(seed: int, stream: int, iteration: int = 0) -> int:
 # ---------------------------------------------------------------------------------------------
 # settings of the model-based methods
 # ---------------------------------------------------------------------------------------------
+POSTERIOR_UPDATES = ("offline", "online")
+
+
 @dataclass
 class ModelBasedSettings:
     """Model, simulation and policy-search settings of ``bnn_lstm``/``bnn_mlp``/``me_trpo``.
@@ -136,6 +143,14 @@ class ModelBasedSettings:
     finite differences for the LSTM policy (what the original code used for recurrent
     policies, rllab's FiniteDifferenceHvp; ~4x faster through 100-200 LSTM steps), exact for
     the MLP."""
+    posterior_update: str = "offline"
+    """BNN only. "offline": refit the posterior on all data at every iteration (the paper's
+    offline variants); "online": the KL-regularised update from the previous samples on half
+    old, half new minibatches (PAPER.md section 5, :mod:`rombrl_lite.online`; the paper's
+    "online" variants)."""
+    transfer_from: str | None = None
+    """A finished run's folder: start from its real data and dynamics model with a fresh
+    policy (the transfer protocol of PAPER.md section 7, :mod:`rombrl_lite.transfer`)."""
     progress: bool = False
     """Show tqdm bars for the model fit and the policy search."""
 
@@ -146,15 +161,16 @@ class ModelBasedSettings:
             raise ValueError(f"options['root_sampling']: unknown {self.root_sampling!r}; choose "
                              f"one of {', '.join(ROOT_SAMPLING)}")
         for name in ("validate_every", "patience", "validation_starts"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"options[{name!r}] must be an int >= 1, got {value!r}")
+            check_int(f"options[{name!r}]", getattr(self, name))
         if self.rollout_dtype not in ROLLOUT_DTYPES:
             raise ValueError(f"options['rollout_dtype']: unknown {self.rollout_dtype!r}; choose "
                              f"one of {', '.join(ROLLOUT_DTYPES)}")
         if self.fvp not in (None, *FVP_MODES):
             raise ValueError(f"options['fvp']: unknown {self.fvp!r}; choose exact or "
                              f"finite_difference")
+        if self.posterior_update not in POSTERIOR_UPDATES:
+            raise ValueError(f"options['posterior_update']: unknown {self.posterior_update!r}; "
+                             f"choose one of {', '.join(POSTERIOR_UPDATES)}")
         if not 0 < self.holdout < 1:
             raise ValueError(f"options['holdout'] must be in (0, 1), got {self.holdout!r}")
         if not (isinstance(self.noise_scale, (int, float)) and math.isfinite(self.noise_scale)
@@ -175,7 +191,7 @@ class ModelBasedSettings:
                          num_samples=self.num_samples, **common)
 
 
-BNN_ONLY = ("burn_in", "thinning", "num_samples", "sghmc_lr", "grad_clip")
+BNN_ONLY = ("burn_in", "thinning", "num_samples", "sghmc_lr", "grad_clip", "posterior_update")
 ENSEMBLE_ONLY = ("members",)
 
 #: Smaller models per profile; everything else follows the paper. ``quick`` aims at minutes
@@ -298,11 +314,11 @@ def _row(**values: Any) -> dict[str, Any]:
 class ModelBased(_RealEnvMethod):
     """The outer loop of PAPER.md section 2 for ``bnn_lstm``, ``bnn_mlp`` and ``me_trpo``.
 
-    ``self.models`` holds the latest posterior samples (or ensemble members) and
-    :meth:`fit_dynamics` is the seam for the online update of PAPER.md section 5, which fits the
-    new posterior from the previous one. Offline, the next fit depends only on the chain's
-    position (the network), so ``self.models`` is not checkpointed; the online variant must add
-    it to :meth:`state_dict`.
+    ``self.models`` holds the latest posterior samples (or ensemble members). With
+    ``posterior_update="online"`` :meth:`fit_dynamics` samples the new posterior from the
+    previous samples, the data of earlier iterations and this iteration's new data (PAPER.md
+    section 5), so the samples are part of :meth:`state_dict`; offline, the next fit depends
+    only on the chain's position (the network) and they are not checkpointed.
     """
 
     def __init__(self, cfg: ExperimentConfig) -> None:
@@ -327,7 +343,10 @@ class ModelBased(_RealEnvMethod):
         self.x = torch.zeros(0, in_dim)
         self.y = torch.zeros(0, task.obs_dim)
         self.starts = torch.zeros(0, task.obs_dim)
+        self.n_old = 0  # training rows collected before this iteration (the online update's D_l)
         self.models: SampledModels | None = None
+        if s.transfer_from is not None:  # keep the source's data and model, not its policy
+            self.adopt(source_state(s.transfer_from))
 
     # ---- one outer iteration --------------------------------------------------------------
     def iterate(self) -> dict[str, Any]:
@@ -361,12 +380,18 @@ class ModelBased(_RealEnvMethod):
         n_val = min(max(round(n * self.settings.holdout), 1), n - 1) if n > 1 else 0
         train, val = _split(batch, n - n_val)
         x, y = _transitions(train)
+        self.n_old = self.x.shape[0]
         self.x, self.y = torch.cat([self.x, x]), torch.cat([self.y, y])
         self.starts = torch.cat([self.starts, train.obs[:, 0]])
         return val, float(batch.episode_returns().mean())
 
     def fit_dynamics(self) -> SampledModels:
-        """Step 2: the posterior on all training data, warm-started from the current chain."""
+        """Step 2: the posterior on all training data, warm-started from the current chain;
+        online (after the first iteration), from the previous samples (PAPER.md section 5)."""
+        if self.settings.posterior_update == "online" and self.models is not None:
+            n = self.n_old
+            return fit_online(self.dynamics, self.x[:n], self.y[:n], self.x[n:], self.y[n:],
+                              self.models)
         return self.dynamics.fit(self.x, self.y)
 
     def optimise_policy(self, models: SampledModels) -> dict[str, Any]:
@@ -412,15 +437,26 @@ class ModelBased(_RealEnvMethod):
                 "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
                 "generator": self.generator.get_state(),
                 "dynamics": self.dynamics.state_dict(),
-                "data": {"x": self.x.clone(), "y": self.y.clone(), "starts": self.starts.clone()}}
+                "data": {"x": self.x.clone(), "y": self.y.clone(), "starts": self.starts.clone(),
+                         "n_old": self.n_old},
+                "models": (self.models.state_dict() if self.models is not None
+                           and self.settings.posterior_update == "online" else None)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)
         self.policy.load_state_dict(state["policy"])
         self.generator.set_state(state["generator"])
+        self.adopt(state)
+
+    def adopt(self, state: dict[str, Any]) -> None:
+        """Take the dynamics chain, the real data and (if present) the posterior samples of a
+        :meth:`state_dict` (a resume, or a transfer source)."""
         self.dynamics.load_state_dict(state["dynamics"])
         data = state["data"]
         self.x, self.y, self.starts = data["x"].clone(), data["y"].clone(), data["starts"].clone()
+        self.n_old = data.get("n_old", self.x.shape[0])
+        self.models = (SampledModels.from_state_dict(state["models"])
+                       if state.get("models") is not None else None)
 
 
 def _split(batch: Trajectories, n_train: int) -> tuple[Trajectories, Trajectories | None]:
@@ -607,7 +643,10 @@ def check_config(cfg: ExperimentConfig) -> ExperimentConfig:
     if cfg.method in MODEL_FREE:
         _check_options(cfg, [])
     else:
-        model_based_settings(cfg).dynamics_config(cfg.method, cfg.budget.scale)
+        settings = model_based_settings(cfg)
+        settings.dynamics_config(cfg.method, cfg.budget.scale)
+        if settings.transfer_from is not None:
+            check_source(cfg, settings.transfer_from)
     return cfg
 
 
@@ -620,3 +659,23 @@ def build(cfg: ExperimentConfig):
     if cfg.method == "ppo":
         return PPOBaseline(cfg)
     return ModelBased(cfg)  # bnn_lstm, bnn_mlp, me_trpo
+
+
+def _named(cfg: ExperimentConfig, entry: str, methods: tuple[str, ...]) -> ModelBased:
+    if not isinstance(cfg, ExperimentConfig) or cfg.method not in methods:
+        got = cfg.method if isinstance(cfg, ExperimentConfig) else type(cfg).__name__
+        raise ValueError(f"{entry}(cfg) runs method {' or '.join(methods)}, got {got!r} "
+                         f"(build(cfg) picks the algorithm of any method)")
+    return build(cfg)
+
+
+def rombrl(cfg: ExperimentConfig) -> ModelBased:
+    """RoMBRL (Algorithm 2): SGHMC posterior samples + root-sampled policy search, with the LSTM
+    (``bnn_lstm``) or the MLP policy (``bnn_mlp``). Each ``.iterate()`` is one outer iteration
+    (collect, fit, policy search, evaluate) and returns its metrics row."""
+    return _named(cfg, "rombrl", ("bnn_lstm", "bnn_mlp"))
+
+
+def me_trpo(cfg: ExperimentConfig) -> ModelBased:
+    """ME-TRPO (Algorithm 1): the same outer loop on an ensemble of 5 networks (``me_trpo``)."""
+    return _named(cfg, "me_trpo", ("me_trpo",))

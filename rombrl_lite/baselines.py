@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
+from .checks import check_int
 from .policies import Policy
 from .rollout import collect
 from .trpo import TRPOConfig, update
@@ -42,10 +43,8 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
     """
     for name, value in (("iterations", iterations), ("steps_per_iter", steps_per_iter),
                         ("horizon", horizon), ("n_envs", n_envs)):
-        if not isinstance(value, int) or value < 1:
-            raise ValueError(f"train_trpo: {name} must be a positive int, got {value!r}")
-    if not isinstance(eval_episodes, int) or eval_episodes < 0:
-        raise ValueError(f"train_trpo: eval_episodes must be an int >= 0, got {eval_episodes!r}")
+        check_int(name, value, where="train_trpo: ")
+    check_int("eval_episodes", eval_episodes, low=0, where="train_trpo: ")
     cfg = TRPOConfig() if cfg is None else cfg
     envs = [env_fn() for _ in range(n_envs)]
     seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(iterations, 2)).tolist()

@@ -33,6 +33,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from .checks import check_int
 from .models import SampledModels, check_activation, mlp_forward
 from .sghmc import SGHMC, SGHMCConfig
 
@@ -121,11 +122,6 @@ class BNNConfig(ModelConfig):
         check_int("num_samples", self.num_samples, 1)
 
 
-def check_int(name: str, value: int, low: int) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < low:
-        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-
-
 # ---------------------------------------------------------------------------------------------
 # scaler
 # ---------------------------------------------------------------------------------------------
@@ -150,25 +146,35 @@ class MinMaxScaler:
         self.high = torch.maximum(self.high, x.detach().amax(0).float())
         return self
 
-    def _factor(self) -> torch.Tensor:
+    def factor(self) -> torch.Tensor:
+        """d(scaled)/d(original) per dimension: 2·range / (high − low)."""
         if not self.fitted:
             raise ValueError("MinMaxScaler: no data seen yet (call update first)")
         span = self.high - self.low
         return 2 * self.range / torch.where(span > 0, span, torch.ones_like(span))
 
     def transform(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.low) * self._factor() - self.range
+        return (x - self.low) * self.factor() - self.range
 
     def inverse_transform(self, z: torch.Tensor) -> torch.Tensor:
-        return (z + self.range) / self._factor() + self.low
+        return (z + self.range) / self.factor() + self.low
 
     def inverse_scale(self, z: torch.Tensor) -> torch.Tensor:
         """Map a scaled spread (a std) back to original units: no shift."""
-        return z / self._factor()
+        return z / self.factor()
 
     def copy(self) -> MinMaxScaler:
         new = MinMaxScaler(self.low.numel(), self.range)
         new.low, new.high = self.low.clone(), self.high.clone()
+        return new
+
+    def state_dict(self) -> dict:
+        return {"range": self.range, "low": self.low.clone(), "high": self.high.clone()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> MinMaxScaler:
+        new = cls(state["low"].numel(), state["range"])
+        new.low, new.high = state["low"].clone(), state["high"].clone()
         return new
 
 
@@ -288,7 +294,7 @@ class StackedRegressor:
 
     def prepare(self, x, y) -> tuple[torch.Tensor, torch.Tensor]:
         """Validate (x, y), widen the scalers with them and return the scaled (x, targets)."""
-        x, y = _as_2d("x", x, self.in_dim), _as_2d("y", y, self.out_dim)
+        x, y = as_2d("x", x, self.in_dim), as_2d("y", y, self.out_dim)
         if x.shape[0] != y.shape[0]:
             raise ValueError(f"x and y need the same number of rows, got {x.shape[0]} and "
                              f"{y.shape[0]}")
@@ -340,7 +346,7 @@ def _tick(bar: tqdm, phase: str, loss: torch.Tensor) -> None:
         bar.set_postfix(phase=phase, cost=f"{float(loss):.3f}")
 
 
-def _as_2d(name: str, value, dim: int) -> torch.Tensor:
+def as_2d(name: str, value, dim: int) -> torch.Tensor:
     if isinstance(value, np.ndarray):
         value = torch.from_numpy(value)
     if not isinstance(value, torch.Tensor):
@@ -381,8 +387,7 @@ class BNN(StackedRegressor):
     def sample(self, cost_fn: Callable[[], torch.Tensor], num_data: int) -> SampledModels:
         """Adam pre-training, SGHMC burn-in and thinned sampling on ``cost_fn`` (c = U/N)."""
         cfg: BNNConfig = self.config
-        if not isinstance(num_data, int) or num_data < 1:
-            raise ValueError(f"num_data must be an int >= 1, got {num_data!r}")
+        check_int("num_data", num_data)
         steps = cfg.burn_in + cfg.thinning * cfg.num_samples
         bar = self.progress_bar(cfg.adam_steps + steps, "BNN fit")
         self.adam(cost_fn, bar)

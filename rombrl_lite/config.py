@@ -30,6 +30,7 @@ import difflib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from .checks import check_int
 from .profiles import PROFILES, check_profile
 
 #: Model-based methods of the paper (PAPER.md section 2) and the model-free baselines.
@@ -100,7 +101,7 @@ class ExperimentConfig:
         if self.budget is None:
             raise ValueError(f"task {self.task!r} has no preset budget: pass budget=Budget(...)")
         for name in ("horizon", "rollout", "outer", "samples", "inner"):
-            _positive_int(f"budget.{name}", getattr(self.budget, name))
+            check_int(f"budget.{name}", getattr(self.budget, name))
         if not self.budget.scale > 0:
             raise ValueError(f"budget.scale must be > 0, got {self.budget.scale!r}")
         if self.budget.rollout < self.budget.horizon:
@@ -108,10 +109,9 @@ class ExperimentConfig:
                 f"budget.rollout ({self.budget.rollout}) is shorter than one episode "
                 f"(horizon {self.budget.horizon})"
             )
-        _positive_int("samples_multiplier", self.samples_multiplier)
-        _positive_int("eval_episodes", self.eval_episodes)
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        check_int("samples_multiplier", self.samples_multiplier)
+        check_int("eval_episodes", self.eval_episodes)
+        check_int("seed", self.seed, low=0)
         if not isinstance(self.options, dict):
             raise ValueError(f"options must be a dict, got {type(self.options).__name__}")
         from .envs import get_task
@@ -145,11 +145,6 @@ class ExperimentConfig:
         return Path(root) / self.experiment / self.task / method / f"seed{self.seed}"
 
 
-def _positive_int(name: str, value) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-
-
 def _one_of(name: str, value, choices) -> None:
     if value not in choices:
         hint = difflib.get_close_matches(str(value), list(choices), n=1)
@@ -169,10 +164,14 @@ PAPER_TABLE: dict[str, tuple[int, float, int, int, int, int]] = {
     "hopper_long":    (500, 5.0,  2000, 40,  15000, 100),
 }
 
-#: The laptop budget (``quick``): fewer outer iterations, fewer simulated samples and TRPO steps.
-QUICK_OVERRIDES: dict[str, dict] = {
-    task: dict(outer=8, samples=min(3000, row[4]), inner=20) for task, row in PAPER_TABLE.items()
-}
+#: The laptop budget (``quick``): the paper's real and simulated samples per iteration (Rollout,
+#: Samples), but 8 outer iterations and at most 20 TRPO iterations per policy search, so quick
+#: differs from paper only in how many iterations it runs (and in its smaller models, see
+#: ``algorithms.PROFILE_MODELS``). Simulation is cheap next to the model fit, so keeping Samples
+#: costs little. (An earlier preset also cut Samples to 3000: its final returns were within the
+#: seed spread of these on Hopper, Half Cheetah and Ant, better on Swimmer; 100 TRPO iterations
+#: on 3000 samples exploited the models: Hopper's real return ~0.)
+QUICK_OVERRIDES: dict[str, dict] = {task: dict(outer=8, inner=20) for task in PAPER_TABLE}
 
 
 def _profiles(task: str) -> dict[str, dict]:

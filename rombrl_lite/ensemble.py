@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .bnn import ModelConfig, StackedRegressor, check_int
+from .bnn import ModelConfig, StackedRegressor
+from .checks import check_int
 from .models import SampledModels
 
 

@@ -135,6 +135,21 @@ class SampledModels:
                              self.log_q[idx], self.activation, self.x_scaler, self.y_scaler,
                              self.residual)
 
+    def state_dict(self) -> dict:
+        """Tensors, strings and bools only: loads with ``torch.load(..., weights_only=True)``."""
+        return {"weights": [w.clone() for w in self.weights],
+                "biases": [b.clone() for b in self.biases], "log_q": self.log_q.clone(),
+                "activation": self.activation, "residual": self.residual,
+                "x_scaler": self.x_scaler.state_dict(), "y_scaler": self.y_scaler.state_dict()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> SampledModels:
+        from .bnn import MinMaxScaler
+
+        return cls(state["weights"], state["biases"], state["log_q"], state["activation"],
+                   MinMaxScaler.from_state_dict(state["x_scaler"]),
+                   MinMaxScaler.from_state_dict(state["y_scaler"]), state["residual"])
+
     # ---- predictions -------------------------------------------------------------------------
     def _check_x(self, x: torch.Tensor) -> torch.Tensor:
         if not isinstance(x, torch.Tensor):

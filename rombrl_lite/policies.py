@@ -21,6 +21,8 @@ import math
 import torch
 from torch import Tensor, nn
 
+from .checks import check_int
+
 LSTMState = tuple[Tensor, Tensor]
 
 
@@ -63,8 +65,7 @@ def mean_entropy(log_std: Tensor, mask: Tensor) -> Tensor:
 
 def _check_dims(obs_dim: int, act_dim: int) -> None:
     for name, value in (("obs_dim", obs_dim), ("act_dim", act_dim)):
-        if not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be a positive int, got {value!r}")
+        check_int(name, value)
 
 
 class _GaussianPolicy(nn.Module):
@@ -148,8 +149,7 @@ class GaussianLSTMPolicy(_GaussianPolicy):
     def __init__(self, obs_dim: int, act_dim: int, hidden: int = 32,
                  init_std: float = 1.0) -> None:
         super().__init__(obs_dim, act_dim, init_std)
-        if not isinstance(hidden, int) or hidden < 1:
-            raise ValueError(f"hidden must be a positive int, got {hidden!r}")
+        check_int("hidden", hidden)
         self.hidden = hidden
         self.lstm = nn.LSTM(obs_dim + act_dim, hidden, batch_first=True)
         self.head = nn.Linear(hidden, act_dim)

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from .checks import check_int
 from .policies import Policy
 from .trajectories import Trajectories
 
@@ -41,13 +42,12 @@ def _check(envs: Sequence[gym.Env], policy: Policy, horizon: int, n_episodes: in
     if exploration not in EXPLORATION:
         raise ValueError(f"collect: unknown exploration {exploration!r}; choose one of "
                          f"{', '.join(EXPLORATION)}")
-    if not isinstance(horizon, int) or horizon < 1:
-        raise ValueError(f"collect: horizon must be a positive int, got {horizon!r}")
+    check_int("horizon", horizon, where="collect: ")
     if (n_episodes is None) == (min_steps is None):
         raise ValueError("collect: give exactly one of n_episodes and min_steps")
     for name, value in (("n_episodes", n_episodes), ("min_steps", min_steps)):
-        if value is not None and (not isinstance(value, int) or value < 1):
-            raise ValueError(f"collect: {name} must be a positive int, got {value!r}")
+        if value is not None:
+            check_int(name, value, where="collect: ")
     if not noise_scale >= 0:
         raise ValueError(f"collect: noise_scale must be >= 0, got {noise_scale!r}")
     for env in envs:

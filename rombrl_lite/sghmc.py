@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import torch
 from torch.optim import Optimizer
 
+from .checks import check_int
+
 NOISE_FLOOR = 1e-16  # the floor of σ² (PAPER.md §3), keeps sqrt well defined
 
 
@@ -87,10 +89,8 @@ class SGHMC(Optimizer):
     ) -> None:
         SGHMCConfig(lr=lr, mdecay=mdecay, grad_clip=grad_clip)  # validates
         _check_positive("scale", scale)
-        if not isinstance(num_data, int) or num_data < 1:
-            raise ValueError(f"SGHMC: num_data must be an int >= 1, got {num_data!r}")
-        if not isinstance(burn_in, int) or burn_in < 0:
-            raise ValueError(f"SGHMC: burn_in must be an int >= 0, got {burn_in!r}")
+        check_int("num_data", num_data, where="SGHMC: ")
+        check_int("burn_in", burn_in, low=0, where="SGHMC: ")
         defaults = dict(lr=lr, mdecay=mdecay, scale=scale, num_data=num_data, grad_clip=grad_clip)
         super().__init__(params, defaults)
         self.generator = generator
@@ -104,8 +104,7 @@ class SGHMC(Optimizer):
 
     def start_burn_in(self, steps: int) -> None:
         """Adapt M⁻¹ again for the next ``steps`` steps (the running estimates are kept)."""
-        if not isinstance(steps, int) or steps < 0:
-            raise ValueError(f"SGHMC: burn-in steps must be an int >= 0, got {steps!r}")
+        check_int("burn-in steps", steps, low=0, where="SGHMC: ")
         self._burn_in_left = steps
 
     def state_dict(self) -> dict:

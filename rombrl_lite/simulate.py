@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import torch
 
+from .checks import check_int
 from .envs import TaskSpec
 from .models import SampledModels
 from .policies import Policy
@@ -74,8 +75,7 @@ def _check(models: SampledModels, policy: Policy, task: TaskSpec, start_states: 
     if exploration not in SIM_EXPLORATION:
         raise ValueError(f"simulate: unknown exploration {exploration!r}; choose one of "
                          f"{', '.join(SIM_EXPLORATION)}")
-    if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
-        raise ValueError(f"simulate: horizon must be a positive int, got {horizon!r}")
+    check_int("horizon", horizon, where="simulate: ")
     if not isinstance(start_states, torch.Tensor):
         raise TypeError(f"simulate: start_states must be a torch.Tensor, got "
                         f"{type(start_states).__name__}")

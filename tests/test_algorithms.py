@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from rombrl_lite.algorithms import build, model_based_settings
+from rombrl_lite.algorithms import build, me_trpo, model_based_settings, rombrl
 from rombrl_lite.config import METHODS, MODEL_FREE, ExperimentConfig
 
 TASK = "half_cheetah"  # T = 100, never terminates: the real-step count is a known answer
@@ -85,6 +85,10 @@ def test_unknown_and_misplaced_options_raise_before_work():
         build(cfg("bnn_mlp", options={"rollout_dtype": "float16"}))
     with pytest.raises(ValueError, match="holdout"):
         build(cfg("bnn_mlp", options={"holdout": 1.0}))
+    with pytest.raises(ValueError, match="posterior_update.*'onlin'"):
+        build(cfg("bnn_mlp", options={"posterior_update": "onlin"}))
+    with pytest.raises(ValueError, match="'posterior_update'"):
+        build(cfg("me_trpo", options={"posterior_update": "online"}))  # a BNN option
     for method in MODEL_FREE:
         with pytest.raises(ValueError, match="root_sampling"):
             build(cfg(method, options={"root_sampling": "per_batch"}))
@@ -113,3 +117,34 @@ def test_settings_follow_the_paper_and_the_profile():
                                                   options={"root_sampling": "per_batch"}))
     assert quick.hidden == (256, 256) and quick.num_samples == 20
     assert quick.root_sampling == "per_batch"
+
+
+def test_named_entry_points_build_their_own_methods_only():
+    from rombrl_lite.bnn import BNN
+    from rombrl_lite.ensemble import Ensemble
+
+    assert isinstance(rombrl(cfg("bnn_lstm")).dynamics, BNN)
+    assert rombrl(cfg("bnn_mlp")).policy.recurrent is False
+    assert isinstance(me_trpo(cfg("me_trpo")).dynamics, Ensemble)
+    with pytest.raises(ValueError, match=r"rombrl\(cfg\) runs method bnn_lstm or bnn_mlp, got 'me"):
+        rombrl(cfg("me_trpo"))
+    with pytest.raises(ValueError, match=r"me_trpo\(cfg\) runs method me_trpo, got 'ppo'"):
+        me_trpo(cfg("ppo"))
+
+
+def test_online_posterior_update_runs_differs_from_offline_and_resumes():
+    online = build(cfg("bnn_lstm", options={"posterior_update": "online"}))
+    rows = [online.iterate(), online.iterate()]
+    assert online.n_old == 100 and online.x.shape[0] == 200  # D_l, then D_l ∪ D_new
+    offline = build(cfg("bnn_lstm"))
+    first, second = offline.iterate(), offline.iterate()
+    assert_same(results(rows[0]), results(first))  # iteration 0 is an ordinary fit
+    assert rows[1]["model_nll"] != second["model_nll"]  # iteration 1 took the online path
+    # the previous samples are checkpointed (weights_only) and used after a resume
+    again = build(cfg("bnn_lstm", options={"posterior_update": "online"}))
+    again.iterate()
+    state = round_trip(again.state_dict())
+    assert state["models"] is not None
+    resumed = build(cfg("bnn_lstm", options={"posterior_update": "online"}))
+    resumed.load_state_dict(state)
+    assert_same(results(resumed.iterate()), results(rows[1]))

@@ -31,6 +31,11 @@ def test_smoke_and_quick_are_smaller_than_paper():
             b = ExperimentConfig(task, "bnn_mlp", profile=profile).budget
             assert b.horizon == paper.horizon and b.scale == paper.scale
             assert b.outer <= paper.outer and b.samples <= paper.samples and b.inner <= paper.inner
+        # quick keeps the paper's data per iteration (real Rollout, simulated Samples) and cuts
+        # only the number of outer and TRPO iterations
+        quick = ExperimentConfig(task, "bnn_mlp", profile="quick").budget
+        assert (quick.rollout, quick.samples) == (paper.rollout, paper.samples), task
+        assert (quick.outer, quick.inner) == (8, 20), task
 
 
 @pytest.mark.parametrize(

@@ -53,7 +53,7 @@ def test_same_seed_same_members():
 
 
 def test_bad_inputs_are_named():
-    with pytest.raises(ValueError, match="members must be an int >= 1, got 0"):
+    with pytest.raises(ValueError, match="members must be a positive int, got 0"):
         _config(members=0)
     with pytest.raises(ValueError, match="adam_steps"):
         _config(adam_steps=-5)

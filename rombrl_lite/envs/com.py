@@ -32,6 +32,8 @@ from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 from numpy.typing import NDArray
 
+from rombrl_lite.checks import check_int
+
 _RENDER_MODES = ["human", "rgb_array", "depth_array"]
 
 
@@ -178,8 +180,7 @@ class SwimmerEnv(ComEnv):
     def __init__(
         self, n_links: int = 3, backward: bool = False, render_mode: str | None = None
     ) -> None:
-        if isinstance(n_links, bool) or not isinstance(n_links, int) or n_links < 3:
-            raise ValueError(f"n_links must be an int >= 3, got {n_links!r}")
+        check_int("n_links", n_links, low=3)
         self.n_links = n_links
         self.sign = -1.0 if backward else 1.0
         super().__init__(render_mode=render_mode, n_links=n_links, backward=backward)

@@ -23,6 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from rombrl_lite.checks import check_int
 from rombrl_lite.envs.tasks import (
     DIFF_DRIVE_CTRL_COST,
     DIFF_DRIVE_GOALS,
@@ -49,8 +50,7 @@ class DiffDriveEnv(gym.Env):
         self.goal = np.asarray(goal, dtype=np.float64)
         if self.goal.shape != (2,) or not np.isfinite(self.goal).all():
             raise ValueError(f"goal must be a finite pair (x, y), got {goal!r}")
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
-            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        check_int("horizon", horizon)
         self.terminal_penalty = bool(terminal_penalty)
         self.horizon = horizon  # only used to know when step T (terminal penalty) is reached
         self.dt = DT

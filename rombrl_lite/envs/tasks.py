@@ -41,6 +41,8 @@ from types import MappingProxyType
 import torch
 from torch import Tensor
 
+from rombrl_lite.checks import check_int
+
 RewardFn = Callable[[Tensor, Tensor, Tensor], Tensor]
 DoneFn = Callable[[Tensor], Tensor]
 TerminalFn = Callable[[Tensor], Tensor]
@@ -416,8 +418,7 @@ def check_horizon(horizon: int | None, default: int) -> int:
     """``horizon`` if a positive int, ``default`` if None, else ValueError."""
     if horizon is None:
         return default
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon <= 0:
-        raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+    check_int("horizon", horizon)
     return horizon
 
 

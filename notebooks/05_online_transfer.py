@@ -1,0 +1,298 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: tags,-all
+#     formats: py:percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 05 · The online posterior update, and transfer to a new reward
+#
+# The paper's third question (PAPER.md section 1): when the reward changes but the robot does
+# not, does a posterior that is **updated online** help the agent adapt? This notebook
+#
+# 1. writes the online potential of PAPER.md section 5 as the paper states it, and shows on a
+#    1-D regression that its gradient is exactly that of balanced old/new replay (the original
+#    code's normalised weights make it so);
+# 2. runs the paper's **transfer protocol** (PAPER.md section 7): train on the original task,
+#    keep every real transition and the dynamics model, re-initialise the policy, and learn the
+#    new task: differential-drive **goal switching** (goal (6, −6) → (6, 6)) and, at larger
+#    profiles, **Backward Snake** and **Backward Ant** (forward → backward);
+# 3. compares the online and the offline posterior update on the new task, next to the
+#    authors' curves.
+
+# %% tags=["parameters"]
+profile = "quick"
+seeds = None  # None: by profile (smoke [0], quick and paper [0, 1, 2])
+transfers = None  # None: by profile (smoke/quick goal_switching; paper also backward_snake/ant)
+methods = ["bnn_lstm", "bnn_mlp"]  # the online update is the BNN's (PAPER.md section 5)
+out_dir = "../figures"
+results_dir = "../results"
+workers = None  # None: one single-thread worker per core
+backend = "pool"  # "pool" (local processes), "serial" or "ray"
+
+# %%
+from rombrl_lite.profiles import by_profile, check_profile
+
+check_profile(profile)
+if seeds is None:
+    seeds = by_profile(profile, smoke=[0], quick=[0, 1, 2], paper=[0, 1, 2])
+seeds = list(seeds)
+#: name -> (source task, target task): the same robot, a new reward
+TRANSFERS = {"goal_switching": ("diff_drive", "diff_drive_switched"),
+             "backward_snake": ("snake", "backward_snake"),
+             "backward_ant": ("ant", "backward_ant")}
+if transfers is None:
+    transfers = by_profile(profile, smoke=["goal_switching"], quick=["goal_switching"],
+                           paper=list(TRANSFERS))
+transfers = list(transfers)
+unknown = [t for t in transfers if t not in TRANSFERS]
+if unknown or not transfers or not seeds or not methods:
+    raise ValueError(f"transfers must be a non-empty subset of {list(TRANSFERS)} (got "
+                     f"{transfers!r}), with seeds and methods (got {seeds!r}, {methods!r})")
+bad = [m for m in methods if not m.startswith("bnn_")]
+if bad:
+    raise ValueError(f"methods {bad}: the online update is implemented for the BNN methods "
+                     f"(bnn_lstm, bnn_mlp) only")
+UPDATES = ("offline", "online")
+EXPERIMENT = f"transfer-{profile}"
+print(f"profile {profile}: transfers {transfers}, methods {methods}, seeds {seeds}")
+
+# %%
+# ruff: noqa: E402  (a notebook: imports come after the papermill parameters cell)
+import math
+import os
+import time
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import mujoco
+import numpy as np
+import torch
+
+from rombrl_lite import set_threads
+from rombrl_lite.bnn import BNN, BNNConfig
+from rombrl_lite.config import ExperimentConfig
+from rombrl_lite.envs.toy import toy_function
+from rombrl_lite.experiment import read_metrics
+from rombrl_lite.online import OnlinePotential, fit_online
+from rombrl_lite.plotting import REFERENCE_NOTE, mean_std_curve, reference_curves, save_figure
+from rombrl_lite.sghmc import SGHMCConfig
+from rombrl_lite.sweep import sweep
+
+set_threads(1)
+
+# %% [markdown]
+# ## 1. The online potential is balanced replay
+# After iteration $l$ the data are $D_{l+1} = D_l \cup D_{\text{new}}$ and
+# $\theta_1..\theta_k$ are the posterior samples on $D_l$. The paper samples the next posterior
+# from
+# $$U(\theta) = -\log p(D_{\text{new}}\mid\theta) + \sum_{x\in D_l}\sum_i w_i(x)
+#   \big(\log p(x\mid\theta_i) - \log p(x\mid\theta)\big) - \log p(\theta),
+#   \qquad w_i(x) = \frac{p(x\mid\theta_i)}{\sum_j p(x\mid\theta_j)},$$
+# the middle term approximating $\mathrm{KL}\big(p(D_l\mid\theta_l)\,\|\,p(D_l\mid\theta)\big)$,
+# with the original code's weights (normalised over the samples for each old point) and
+# minibatches of half old, half new data. Because $\sum_i w_i(x) = 1$ and the $w_i$ do not depend
+# on $\theta$,
+# $$\nabla_\theta \sum_{x\in D_l}\sum_i w_i(x)\big(\log p(x\mid\theta_i) - \log p(x\mid\theta)\big)
+#   = -\sum_{x\in D_l}\nabla_\theta \log p(x\mid\theta):$$
+# the KL term moves the chain exactly like the plain likelihood of the old data. We check it
+# numerically on a 1-D regression: old data on $[0, 4]$, new data on $[4, 8]$
+# (`rombrl_lite.online`, written as the formula reads).
+
+# %%
+def toy_split(lo, hi, n, seed):
+    g = torch.Generator().manual_seed(seed)
+    x = lo + (hi - lo) * torch.rand(n, 1, generator=g)
+    return x, toy_function(x) + 0.05 * torch.randn(n, 1, generator=g)
+
+
+steps = by_profile(profile, smoke=200, quick=2000, paper=3000)
+toy_cfg = BNNConfig(hidden=(50, 50), activation="tanh", adam_steps=steps, burn_in=steps,
+                    thinning=max(steps // 20, 5), num_samples=10, batch_size=32, scale=1.0,
+                    sghmc=SGHMCConfig(lr=2e-3), residual=False, prior="original_code",
+                    progress=False)
+x_old, y_old = toy_split(0, 4, 200, 0)
+x_new, y_new = toy_split(4, 8, 200, 1)
+chain = BNN(1, 1, toy_cfg, seed=0)
+t0 = time.perf_counter()
+previous = chain.fit(x_old, y_old)  # the posterior on D_l
+xs, ys = chain.prepare(torch.cat([x_old, x_new]), torch.cat([y_old, y_new]))
+with torch.no_grad():
+    old_loglik = previous.log_likelihood(x_old, y_old)
+potential = OnlinePotential(chain, xs[:200], ys[:200], xs[200:], ys[200:], old_loglik)
+
+# the gradient of the KL term vs the gradient of the replay NLL, same old rows
+rows = torch.arange(200)
+params = list(chain.net.parameters())
+kl = potential.terms(rows, torch.arange(10))["kl"].sum()
+replay = -potential.loglik(chain.net, potential.xs_old, potential.ys_old).mean(-1).sum()
+g_kl = torch.cat([g.flatten() for g in torch.autograd.grad(kl, params, allow_unused=True,
+                                                           materialize_grads=True)])
+g_replay = torch.cat([g.flatten() for g in torch.autograd.grad(replay, params,
+                                                               allow_unused=True,
+                                                               materialize_grads=True)])
+gap = float((g_kl - g_replay).abs().max() / g_replay.abs().max())
+kl, replay = float(kl.detach()), float(replay.detach())
+print(f"max |grad KL - grad replay| / max |grad replay| = {gap:.2e} over {g_kl.numel()} "
+      f"parameters; KL term {kl:.3f} = replay NLL {replay:.3f} + {kl - replay:.3f} (a "
+      f"constant in θ)")
+assert gap < 1e-4, gap
+assert torch.allclose(potential.weights.sum(0), torch.ones(200))
+
+online = fit_online(chain, x_old, y_old, x_new, y_new, previous)  # the next posterior
+print(f"offline fit on D_l + online update: {time.perf_counter() - t0:.1f} s")
+grid = torch.linspace(-0.5, 8.5, 300)[:, None]
+x_test, y_test = toy_split(4, 8, 300, 7)
+before, after = previous.mse(x_test, y_test), online.mse(x_test, y_test)
+print(f"MSE on the new region: previous samples {before:.3f}, after the online update "
+      f"{after:.3f}")
+if profile != "smoke":
+    assert after < 0.25 * before, (before, after)
+
+# %%
+fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
+for samples, name, color in ((previous, "samples on $D_l$", "tab:gray"),
+                             (online, "after the online update", "tab:blue")):
+    with torch.no_grad():
+        mean, std = samples.mean_std(grid)
+    ax1.plot(grid[:, 0], mean[:, 0], color=color, label=name)
+    ax1.fill_between(grid[:, 0], mean[:, 0] - 2 * std[:, 0], mean[:, 0] + 2 * std[:, 0],
+                     color=color, alpha=0.2, lw=0)
+ax1.plot(grid[:, 0], toy_function(grid)[:, 0], "k--", lw=1, label="true f")
+ax1.plot(x_old[:, 0], y_old[:, 0], ".", color="tab:gray", ms=3, label="old data $D_l$")
+ax1.plot(x_new[:, 0], y_new[:, 0], ".", color="tab:orange", ms=3, label="new data")
+ax1.set(title="posterior samples: mean ± 2 spread", xlabel="x", ylabel="y", ylim=(-3, 3))
+ax1.legend(fontsize=7)
+ax2.plot(g_replay, g_kl, ".", ms=2)
+lim = float(g_replay.abs().max())
+ax2.plot([-lim, lim], [-lim, lim], "k:", lw=1)
+ax2.set(title=f"∇ of the KL term vs ∇ of replay (relative gap {gap:.1e})",
+        xlabel="∂/∂θ of −Σ log p(x|θ) (old minibatch)",
+        ylabel="∂/∂θ of Σ Σ_i w_i (log p(x|θ_i) − log p(x|θ))")
+fig.tight_layout()
+save_figure(fig, "05_online_update", out_dir)
+plt.show()
+
+# %% [markdown]
+# ## 2. The transfer protocol
+# For each transfer, method, posterior update and seed, two runs (one sweep each, in a process
+# pool): the **source** run on the original task, then the **target** run on the new task with
+# `options["transfer_from"]` = the source's folder (`rombrl_lite.transfer`): it starts from every
+# real transition and the dynamics chain of the source (and, online, its last posterior
+# samples), with a fresh policy. Its x-axis counts only its own real steps (collection and
+# evaluation). Online runs use `options["posterior_update"] = "online"` in both phases.
+#
+# Budgets are the tasks' rows of PAPER.md section 7 at this profile (goal switching: T = 200,
+# 400 real steps per iteration, 2x100 tanh dynamics networks; `quick`: 8 outer iterations of at
+# most 20 TRPO iterations). The authors' ME-TRPO curves are not comparable here: our online
+# update is the BNN's.
+#
+# | profile | transfers | seeds | runs | time on 2 cores |
+# |---|---|---|---|---|
+# | smoke (CI) | goal switching | [0] | 8 (2 iterations each) | 25-30 s |
+# | quick | goal switching | [0, 1, 2] | 24, 71 s each | **15 min** measured (892 s) |
+# | paper | + Backward Snake, Backward Ant | [0, 1, 2] | 72 | hours (use `backend="ray"`) |
+#
+# Finished runs (`DONE`) are re-used, so re-running the notebook only plots.
+
+# %%
+def config(task, method, update, seed, source=None):
+    options = {"posterior_update": update}
+    if source is not None:
+        options["transfer_from"] = str(source)
+    return ExperimentConfig(task, method, profile, seed, experiment=f"{EXPERIMENT}-{update}",
+                            options=options)
+
+
+plan = [(name, method, update, seed) for name in transfers for method in methods
+        for update in UPDATES for seed in seeds]
+start = time.perf_counter()
+sources = sweep([config(TRANSFERS[n][0], m, u, s) for n, m, u, s in plan], results_dir,
+                backend=backend, workers=workers)
+targets = sweep([config(TRANSFERS[n][1], m, u, s, source=src)
+                 for (n, m, u, s), src in zip(plan, sources, strict=True)], results_dir,
+                backend=backend, workers=workers)
+print(f"{len(sources) + len(targets)} runs in {time.perf_counter() - start:.0f} s wall on "
+      f"{workers or os.cpu_count()} worker(s)")
+
+# %%
+runs = {}
+for (name, method, update, seed), folder in zip(plan, targets, strict=True):
+    rows = read_metrics(Path(folder) / "metrics.csv")
+    returns = np.array([r["eval_return_mean"] for r in rows], dtype=float)
+    assert np.isfinite(returns).all(), folder
+    assert rows[0]["real_steps"] < 2 * config(TRANSFERS[name][1], method, update,
+                                              seed).budget.rollout, \
+        f"{folder}: the target's real steps must count its own steps only"
+    runs.setdefault((name, method, update), []).append(rows)
+wall = [read_metrics(Path(f) / "metrics.csv")[-1]["wall_s"] for f in sources + targets]
+print(f"mean wall s per run: {np.mean(wall):.0f} (one thread); sum {sum(wall) / 60:.1f} "
+      f"CPU-minutes")
+
+
+def curve(name, method, update):
+    group = runs[name, method, update]
+    x = np.mean([[r["real_steps"] for r in rows] for rows in group], 0)
+    return x, np.array([[r["eval_return_mean"] for r in rows] for rows in group])
+
+
+LABEL = {"bnn_lstm": "BNN+LSTM", "bnn_mlp": "BNN+MLP"}
+COLOR = {"bnn_lstm": "tab:blue", "bnn_mlp": "tab:orange"}
+
+fig, axes = plt.subplots(1, len(transfers), figsize=(6.5 * len(transfers), 4.4), squeeze=False)
+for ax, name in zip(axes[0], transfers, strict=True):
+    for method in methods:
+        for update, style in (("offline", "--"), ("online", "-")):
+            x, y = curve(name, method, update)
+            line = mean_std_curve(ax, x, y, f"{LABEL[method]}, {update} (ours)",
+                                  color=COLOR[method])
+            line.set_linestyle(style)
+        for row_name, marker in ((method, "s"), (f"online_{method}", "x")):
+            points = sorted((r["real_steps"], r["return"]) for r in
+                            reference_curves("transfer", name)
+                            if r["method"] == row_name)
+            if points:
+                px, py = np.array(points).T
+                ax.plot(px, py, ":", marker=marker, color=COLOR[method], alpha=0.6, ms=5,
+                        label=f"authors: {row_name.replace('_', ' ')}")
+    source, target = TRANSFERS[name]
+    ax.set(title=f"{name}: {source} → {target}", xlabel="real steps on the new task",
+           ylabel="evaluation return")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+fig.suptitle(f"Transfer, online vs offline posterior update: profile {profile}, mean ± std "
+             f"over seeds {seeds}\nours: MuJoCo {mujoco.__version__} / "
+             f"explicit-Euler diff drive; {REFERENCE_NOTE}", fontsize=9)
+fig.tight_layout()
+save_figure(fig, "05_transfer", out_dir)
+plt.show()
+
+# %% [markdown]
+# ## 3. Does the online update adapt faster?
+# The authors report (PAPER.md section 8) that on goal switching the online variants reach
+# ≈ −650 within about 3 iterations while the offline ones take 9-14. Per transfer and method we
+# print the first iteration at which the mean curve of each update reaches the level the
+# authors' online variant reached at its last point (and the final returns). This is a verdict,
+# not an assertion: our budgets (`quick`: 8 iterations) and envs differ from theirs.
+
+# %%
+print(f"{'transfer':>15} {'method':>9} {'level':>8} | {'offline: iter':>13} {'final':>8} | "
+      f"{'online: iter':>12} {'final':>8}")
+for name in transfers:
+    for method in methods:
+        theirs = [r["return"] for r in reference_curves("transfer", name)
+                  if r["method"] == f"online_{method}"]
+        level = theirs[-1] if theirs else math.nan
+        cells = []
+        for update in UPDATES:
+            _, y = curve(name, method, update)
+            mean = y.mean(0)
+            hit = np.flatnonzero(mean >= level)
+            cells.append((str(int(hit[0])) if hit.size else "never", float(mean[-1])))
+        print(f"{name:>15} {method:>9} {level:8.1f} | {cells[0][0]:>13} {cells[0][1]:8.1f} | "
+              f"{cells[1][0]:>12} {cells[1][1]:8.1f}")

@@ -1,0 +1,110 @@
+"""The online posterior update (PAPER.md section 5): the next posterior from the previous samples.
+
+After iteration l the data are D_{l+1} = D_l ∪ D_new and θ_1..θ_k are the samples of iteration l.
+Instead of refitting p(θ | D_{l+1}) from scratch, SGHMC samples the potential
+
+    U(θ) = −log p(D_new | θ) + Σ_{x ∈ D_l} Σ_i w_i(x) (log p(x | θ_i) − log p(x | θ)) − log p(θ),
+
+whose middle term approximates KL(p(D_l | θ_l) ‖ p(D_l | θ)), with the weights of the original
+code: w_i(x) = softmax_i log p(x | θ_i), the previous samples' likelihoods normalised over i for
+each old point (the prior term −log p(θ) is the Normal-Gamma prior of ``bnn.py``). Minibatches
+are half old data, half new data (i.i.d. draws), as in the code.
+
+Since Σ_i w_i(x) = 1 and the w_i do not depend on θ, the KL term's gradient is
+−Σ_x ∇ log p(x | θ): exactly the gradient of the plain negative log-likelihood of the old
+minibatch. The update *is* balanced old/new replay; only its value differs (by a constant
+in θ). :class:`OnlinePotential` computes the formula as written so that this can be seen
+(``tests/test_online.py`` checks the gradients against replay). Each online fit still runs the
+Adam pre-training and a fresh burn-in (:meth:`BNN.sample <rombrl_lite.bnn.BNN.sample>`).
+
+Units: both log-likelihoods are densities of the original targets (Δ = s' − s for dynamics):
+the network's scaled density plus the log-Jacobian of the target scaler, so that the KL term is
+0 when θ equals the only previous sample.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .bnn import BNN, ProbabilisticMLP, as_2d
+from .models import SampledModels
+
+
+class OnlinePotential:
+    """c(θ) = U(θ) / N on a half-old, half-new minibatch (the per-datapoint cost SGHMC expects).
+
+    Args:
+        bnn: the chain (its network, scalers, config and generator are used).
+        xs_old, ys_old: scaled inputs and targets of D_l (``bnn.prepare`` output rows).
+        xs_new, ys_new: scaled inputs and targets of the new data.
+        old_loglik: [k, N_old], log p(x | θ_i) of every old point under each previous sample, in
+            original target units (``SampledModels.log_likelihood``).
+    """
+
+    def __init__(self, bnn: BNN, xs_old: torch.Tensor, ys_old: torch.Tensor,
+                 xs_new: torch.Tensor, ys_new: torch.Tensor, old_loglik: torch.Tensor) -> None:
+        if old_loglik.dim() != 2 or old_loglik.shape[1] != xs_old.shape[0]:
+            raise ValueError(f"old_loglik must be [k, {xs_old.shape[0]}] (one column per old "
+                             f"point), got {tuple(old_loglik.shape)}")
+        if xs_old.shape[0] == 0 or xs_new.shape[0] == 0:
+            raise ValueError(f"the online update needs old and new data, got "
+                             f"{xs_old.shape[0]} old and {xs_new.shape[0]} new rows")
+        if not bool(torch.isfinite(old_loglik).all()):
+            raise ValueError("old_loglik contains NaN or inf (a previous sample diverges on the "
+                             "old data)")
+        self.bnn = bnn
+        self.xs_old, self.ys_old, self.xs_new, self.ys_new = xs_old, ys_old, xs_new, ys_new
+        self.weights = torch.softmax(old_loglik, dim=0)  # w_i(x): Σ_i w_i(x) = 1 per old point
+        self.reference = (self.weights * old_loglik).sum(0)  # Σ_i w_i(x) log p(x | θ_i)
+        # log p(y) = log p_scaled(y_s) + Σ_d log(dy_s/dy): scaled density -> original units
+        self.log_jacobian = float(bnn.y_scaler.factor().log().sum())
+
+    @property
+    def num_data(self) -> int:
+        """N = |D_l| + |D_new|."""
+        return self.xs_old.shape[0] + self.xs_new.shape[0]
+
+    def loglik(self, net: ProbabilisticMLP, xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
+        """[members, B]: log p(y | x, θ) in original target units (Gaussian, all constants)."""
+        d = ys.shape[-1]
+        return -net.row_nll(xs, ys) - 0.5 * d * math.log(2 * math.pi) + self.log_jacobian
+
+    def terms(self, old_rows: torch.Tensor, new_rows: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The three terms of U on given minibatch rows, each a [members] per-datapoint mean:
+        ``new`` = −log p(x | θ) over the new rows, ``kl`` = Σ_i w_i (log p(x | θ_i) −
+        log p(x | θ)) over the old rows, ``prior`` = −log p(θ)."""
+        net = self.bnn.net
+        new = -self.loglik(net, self.xs_new[new_rows], self.ys_new[new_rows]).mean(-1)
+        old = self.loglik(net, self.xs_old[old_rows], self.ys_old[old_rows])
+        kl = (self.reference[old_rows] - old).mean(-1)
+        return {"new": new, "kl": kl, "prior": net.neg_log_prior(self.bnn.config)}
+
+    def cost(self) -> torch.Tensor:
+        """U/N on a fresh minibatch: ``batch_size // 2`` old and the rest new rows, i.i.d."""
+        b, g = self.bnn.config.batch_size, self.bnn.generator
+        old_rows = torch.randint(self.xs_old.shape[0], (b // 2,), generator=g)
+        new_rows = torch.randint(self.xs_new.shape[0], (b - b // 2,), generator=g)
+        t = self.terms(old_rows, new_rows)
+        n_old, n_new = self.xs_old.shape[0], self.xs_new.shape[0]
+        return ((n_new * t["new"] + n_old * t["kl"] + t["prior"]) / self.num_data).sum()
+
+
+def fit_online(bnn: BNN, x_old, y_old, x_new, y_new, previous: SampledModels) -> SampledModels:
+    """The next posterior samples from the previous ones (PAPER.md section 5).
+
+    ``x_old, y_old``: D_l; ``x_new, y_new``: the new data; ``previous``: the k samples fitted on
+    D_l. The scalers widen over all the data (as in the offline fit); the chain is warm-started.
+    """
+    if not isinstance(previous, SampledModels):
+        raise TypeError(f"previous must be the last fit's SampledModels, got "
+                        f"{type(previous).__name__}")
+    x_old, x_new = as_2d("x_old", x_old, bnn.in_dim), as_2d("x_new", x_new, bnn.in_dim)
+    y_old, y_new = as_2d("y_old", y_old, bnn.out_dim), as_2d("y_new", y_new, bnn.out_dim)
+    n_old = x_old.shape[0]
+    xs, ys = bnn.prepare(torch.cat([x_old, x_new]), torch.cat([y_old, y_new]))
+    with torch.no_grad():
+        old_loglik = previous.log_likelihood(x_old, y_old)
+    potential = OnlinePotential(bnn, xs[:n_old], ys[:n_old], xs[n_old:], ys[n_old:], old_loglik)
+    return bnn.sample(potential.cost, potential.num_data)

@@ -1,0 +1,64 @@
+"""The transfer protocol (PAPER.md section 7): learn a new task on a finished run's data and model.
+
+"Train to convergence on the original task; then keep all real data and the dynamics model, drop
+the policy (re-initialise), and learn the new task (new goal, or backward)." A model-based run
+does this when its options name the finished source run: ``options={"transfer_from":
+"results/forward/snake/bnn_lstm/seed0"}`` (``rombrl-lite run --option transfer_from=...``).
+
+What is kept from the source's last checkpoint: the real training transitions, the real initial
+states, the dynamics chain (or ensemble) and its scalers, and (online runs) the last posterior
+samples. What is new: the policy (the target run's own seeded initialisation), the random
+streams, and the counters: the target's ``real_steps`` count only its own real steps (the
+source's are in the source's metrics). The source must be the same method, the same robot
+(observation and action sizes) and the same dynamics network settings.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .config import ExperimentConfig
+from .envs import get_task
+from .experiment import load_checkpoint
+
+
+def check_source(cfg: ExperimentConfig, source_dir: str | Path) -> ExperimentConfig:
+    """The source run's config, after checking that ``cfg`` can transfer from it (ValueError
+    naming the problem otherwise). Reads only config.json and DONE: cheap, before any work, and
+    possible from the committed summaries (checkpoints are not committed)."""
+    folder = Path(source_dir)
+    where = f"options['transfer_from'] = {str(source_dir)!r}"
+    if not (folder / "config.json").is_file():
+        raise ValueError(f"{where}: no run there (no config.json)")
+    if not (folder / "DONE").is_file():
+        raise ValueError(f"{where}: that run is not finished (no DONE); finish it first")
+    source = ExperimentConfig.from_dict(json.loads((folder / "config.json").read_text())["config"])
+    if source.method != cfg.method:
+        raise ValueError(f"{where}: the source ran {source.method!r}, this run is {cfg.method!r} "
+                         f"(transfer keeps the dynamics model, so the method must match)")
+    src, dst = get_task(source.task), get_task(cfg.task)
+    if (src.obs_dim, src.act_dim) != (dst.obs_dim, dst.act_dim):
+        raise ValueError(f"{where}: task {source.task!r} has (obs, act) = "
+                         f"{(src.obs_dim, src.act_dim)} but {cfg.task!r} has "
+                         f"{(dst.obs_dim, dst.act_dim)}: not the same robot")
+    from .algorithms import model_based_settings
+
+    mine = model_based_settings(cfg).dynamics_config(cfg.method, cfg.budget.scale)
+    theirs = model_based_settings(source).dynamics_config(source.method, source.budget.scale)
+    if (mine.hidden, mine.activation) != (theirs.hidden, theirs.activation):
+        raise ValueError(f"{where}: the source's dynamics network is {theirs.hidden} "
+                         f"{theirs.activation}, this run's is {mine.hidden} {mine.activation}")
+    return source
+
+
+def source_state(source_dir: str | Path) -> dict[str, Any]:
+    """What the target keeps from the source's last checkpoint (weights_only load). Needed only
+    to start a target run: a finished target re-uses its results without it."""
+    path = Path(source_dir) / "checkpoint.pt"
+    if not path.is_file():
+        raise ValueError(f"options['transfer_from'] = {str(source_dir)!r}: its checkpoint.pt is "
+                         f"missing (only the summaries were kept?); re-run the source first")
+    state = load_checkpoint(path)["algorithm"]
+    return {"dynamics": state["dynamics"], "data": state["data"], "models": state.get("models")}
