@@ -33,7 +33,7 @@ methods = ["bnn_lstm", "bnn_mlp"]  # the online update is the BNN's (PAPER.md se
 out_dir = "../figures"
 results_dir = "../results"
 workers = None  # None: one single-thread worker per core
-backend = "pool"  # "pool" (local processes), "serial" or "ray"
+backend = "pool"  # "pool" (local processes), "serial" or "ray" (then an absolute results_dir)
 
 # %%
 from rombrl_lite.profiles import by_profile, check_profile
@@ -214,7 +214,9 @@ plan = [(name, method, update, seed) for name in transfers for method in methods
 start = time.perf_counter()
 sources = sweep([config(TRANSFERS[n][0], m, u, s) for n, m, u, s in plan], results_dir,
                 backend=backend, workers=workers)
-targets = sweep([config(TRANSFERS[n][1], m, u, s, source=src)
+# the source's folder relative to the working directory: it is stored in the target's
+# config.json, and a relative path stays the same in another clone of the repository
+targets = sweep([config(TRANSFERS[n][1], m, u, s, source=os.path.relpath(src))
                  for (n, m, u, s), src in zip(plan, sources, strict=True)], results_dir,
                 backend=backend, workers=workers)
 print(f"{len(sources) + len(targets)} runs in {time.perf_counter() - start:.0f} s wall on "
