@@ -20,15 +20,15 @@
 #    code's normalised weights make it so);
 # 2. runs the paper's **transfer protocol** (PAPER.md section 7): train on the original task,
 #    keep every real transition and the dynamics model, re-initialise the policy, and learn the
-#    new task: differential-drive **goal switching** (goal (6, −6) → (6, 6)) and, at larger
-#    profiles, **Backward Snake** and **Backward Ant** (forward → backward);
+#    new task: differential-drive **goal switching** (goal (6, −6) → (6, 6)), **Backward Snake**
+#    and, at `paper`, **Backward Ant** (forward → backward);
 # 3. compares the online and the offline posterior update on the new task, next to the
 #    authors' curves.
 
 # %% tags=["parameters"]
 profile = "quick"
 seeds = None  # None: by profile (smoke [0], quick and paper [0, 1, 2])
-transfers = None  # None: by profile (smoke/quick goal_switching; paper also backward_snake/ant)
+transfers = None  # None: by profile (smoke goal_switching, quick + backward_snake, paper all)
 methods = ["bnn_lstm", "bnn_mlp"]  # the online update is the BNN's (PAPER.md section 5)
 out_dir = "../figures"
 results_dir = "../results"
@@ -47,8 +47,8 @@ TRANSFERS = {"goal_switching": ("diff_drive", "diff_drive_switched"),
              "backward_snake": ("snake", "backward_snake"),
              "backward_ant": ("ant", "backward_ant")}
 if transfers is None:
-    transfers = by_profile(profile, smoke=["goal_switching"], quick=["goal_switching"],
-                           paper=list(TRANSFERS))
+    transfers = by_profile(profile, smoke=["goal_switching"],
+                           quick=["goal_switching", "backward_snake"], paper=list(TRANSFERS))
 transfers = list(transfers)
 unknown = [t for t in transfers if t not in TRANSFERS]
 if unknown or not transfers or not seeds or not methods:
@@ -195,8 +195,8 @@ plt.show()
 # | profile | transfers | seeds | runs | time on 2 cores |
 # |---|---|---|---|---|
 # | smoke (CI) | goal switching | [0] | 8 (2 iterations each) | 25-30 s |
-# | quick | goal switching | [0, 1, 2] | 24, 71 s each | **15 min** measured (892 s) |
-# | paper | + Backward Snake, Backward Ant | [0, 1, 2] | 72 | hours (use `backend="ray"`) |
+# | quick | + Backward Snake | [0, 1, 2] | 48 (71 s / 180 s each) | **31 min** (1883 s) |
+# | paper | + Backward Ant | [0, 1, 2] | 72 | hours (use `backend="ray"`) |
 #
 # Finished runs (`DONE`) are re-used, so re-running the notebook only plots.
 
