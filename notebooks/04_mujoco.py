@@ -79,7 +79,7 @@ from rombrl_lite.algorithms import model_based_settings
 from rombrl_lite.config import METHODS, ExperimentConfig
 from rombrl_lite.envs import get_task
 from rombrl_lite.experiment import read_metrics
-from rombrl_lite.plotting import REFERENCE_NOTE, mean_std_curve, reference_curves, save_figure
+from rombrl_lite.plotting import REFERENCE_NOTE, mean_std_curve, reference_points, save_figure
 from rombrl_lite.sweep import sweep
 
 ENV_VERSION = f"COM envs, MuJoCo {mujoco.__version__}"
@@ -334,14 +334,6 @@ def label(method: str) -> str:
     return LABEL[base] + (f", {times}x samples" if times else "")
 
 
-def authors(figure: str, task: str) -> dict[str, list[tuple[float, float]]]:
-    """The authors' points per method name, sorted by real steps."""
-    out: dict[str, list[tuple[float, float]]] = {}
-    for row in reference_curves(figure=figure, task=task):
-        out.setdefault(row["method"], []).append((row["real_steps"], row["return"]))
-    return {m: sorted(points) for m, points in out.items()}
-
-
 def authors_label(name: str) -> str:
     online = name.startswith("online_")
     base = name.removeprefix("online_")
@@ -358,7 +350,7 @@ def authors_color(name: str) -> str:
 
 def draw_authors(ax, figure: str, task: str) -> None:
     """Overlay the authors' points (dashed; x: online variants, squares: offline)."""
-    for name, points in authors(figure, task).items():
+    for name, points in reference_points(figure, task).items():
         x, y = np.array(points).T
         ax.plot(x, y, "--" if len(points) > 1 else "", ms=5, alpha=0.6,
                 marker="x" if name.startswith("online_") else "s",
@@ -368,7 +360,7 @@ def draw_authors(ax, figure: str, task: str) -> None:
 def clip_to_ours(ax, figure: str, task: str, ours_max: float) -> None:
     """Show the authors' curves over a range comparable to ours (all of it at ``paper``):
     up to 1.5x our last step count, or their first point beyond it."""
-    theirs = [p for points in authors(figure, task).values() for p, _ in points]
+    theirs = [p for points in reference_points(figure, task).values() for p, _ in points]
     x_max = max(1.5 * ours_max, min([p for p in theirs if p >= ours_max] or [ours_max]))
     ax.set_xlim(0, x_max)
     if theirs and max(theirs) > x_max:
@@ -431,11 +423,11 @@ if ablation_tasks:
                 x, y = curve(task, method + suffix)
                 line = mean_std_curve(ax, x, y, label(method + suffix), color=COLOR[method])
                 line.set_linestyle(style)
+        theirs = reference_points("ablation_samples", task)
         quoted = [f"{authors_label(name).split(' (')[0].removeprefix('authors: ')}: {r:g}"
-                  for name, points in authors("ablation_samples", task).items()
-                  for _, r in points]
+                  for name, points in theirs.items() for _, r in points]
         if quoted:
-            at = max(p for points in authors("ablation_samples", task).values() for p, _ in points)
+            at = max(p for points in theirs.values() for p, _ in points)
             ax.text(0.98, 0.02, f"authors at {at / 1000:.0f}k steps (rllab / MuJoCo 1.31):\n"
                     + "\n".join(quoted), transform=ax.transAxes, ha="right", va="bottom",
                     fontsize=7, bbox=dict(fc="white", alpha=0.8, lw=0.5))
@@ -486,7 +478,7 @@ def mf_reach(task: str, level: float, source: str):
             hit = first_reach(xm, ym.mean(0), level)
             reach[method] = (hit, "reached") if hit is not None else (float(xm[-1]), "beyond")
     else:
-        for method, points in authors("model_free", task).items():
+        for method, points in reference_points("model_free", task).items():
             reach[method] = authors_first_reach(points, level)
         if not reach:  # e.g. gymnasium's v5 tasks: the authors did not run them
             return "-", math.nan, "missing"
@@ -565,7 +557,7 @@ def authors_nearest(task: str, method: str, steps: float):
         figure, names = "ablation_samples", [f"online_{base}_50k"]
     else:
         figure, names = "forward", [base, f"online_{base}"]
-    found = authors(figure, task)
+    found = reference_points(figure, task)
     points = [(abs(math.log(p / steps)), name, p, r) for name in names
               for p, r in found.get(name, [])]
     if not points:

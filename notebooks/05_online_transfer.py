@@ -80,7 +80,7 @@ from rombrl_lite.config import ExperimentConfig
 from rombrl_lite.envs.toy import toy_function
 from rombrl_lite.experiment import read_metrics
 from rombrl_lite.online import OnlinePotential, fit_online
-from rombrl_lite.plotting import REFERENCE_NOTE, mean_std_curve, reference_curves, save_figure
+from rombrl_lite.plotting import REFERENCE_NOTE, mean_std_curve, reference_points, save_figure
 from rombrl_lite.sghmc import SGHMCConfig
 from rombrl_lite.sweep import sweep
 
@@ -223,16 +223,16 @@ print(f"{len(sources) + len(targets)} runs in {time.perf_counter() - start:.0f} 
       f"{workers or os.cpu_count()} worker(s)")
 
 # %%
-runs = {}
+runs, wall = {}, [read_metrics(Path(f) / "metrics.csv")[-1]["wall_s"] for f in sources]
 for (name, method, update, seed), folder in zip(plan, targets, strict=True):
     rows = read_metrics(Path(folder) / "metrics.csv")
+    wall.append(rows[-1]["wall_s"])
     returns = np.array([r["eval_return_mean"] for r in rows], dtype=float)
     assert np.isfinite(returns).all(), folder
     assert rows[0]["real_steps"] < 2 * config(TRANSFERS[name][1], method, update,
                                               seed).budget.rollout, \
         f"{folder}: the target's real steps must count its own steps only"
     runs.setdefault((name, method, update), []).append(rows)
-wall = [read_metrics(Path(f) / "metrics.csv")[-1]["wall_s"] for f in sources + targets]
 print(f"mean wall s per run: {np.mean(wall):.0f} (one thread); sum {sum(wall) / 60:.1f} "
       f"CPU-minutes")
 
@@ -244,6 +244,7 @@ def curve(name, method, update):
 
 
 LABEL = {"bnn_lstm": "BNN+LSTM", "bnn_mlp": "BNN+MLP"}
+AUTHORS = {name: reference_points("transfer", name) for name in transfers}
 COLOR = {"bnn_lstm": "tab:blue", "bnn_mlp": "tab:orange"}
 
 fig, axes = plt.subplots(1, len(transfers), figsize=(6.5 * len(transfers), 4.4), squeeze=False)
@@ -255,9 +256,7 @@ for ax, name in zip(axes[0], transfers, strict=True):
                                   color=COLOR[method])
             line.set_linestyle(style)
         for row_name, marker in ((method, "s"), (f"online_{method}", "x")):
-            points = sorted((r["real_steps"], r["return"]) for r in
-                            reference_curves("transfer", name)
-                            if r["method"] == row_name)
+            points = AUTHORS[name].get(row_name)
             if points:
                 px, py = np.array(points).T
                 ax.plot(px, py, ":", marker=marker, color=COLOR[method], alpha=0.6, ms=5,
@@ -287,9 +286,8 @@ print(f"{'transfer':>15} {'method':>9} {'level':>8} | {'offline: iter':>13} {'fi
       f"{'online: iter':>12} {'final':>8}")
 for name in transfers:
     for method in methods:
-        theirs = [r["return"] for r in reference_curves("transfer", name)
-                  if r["method"] == f"online_{method}"]
-        level = theirs[-1] if theirs else math.nan
+        theirs = AUTHORS[name].get(f"online_{method}")
+        level = theirs[-1][1] if theirs else math.nan
         cells = []
         for update in UPDATES:
             _, y = curve(name, method, update)

@@ -644,9 +644,9 @@ def check_config(cfg: ExperimentConfig) -> ExperimentConfig:
         _check_options(cfg, [])
     else:
         settings = model_based_settings(cfg)
-        settings.dynamics_config(cfg.method, cfg.budget.scale)
+        dynamics = settings.dynamics_config(cfg.method, cfg.budget.scale)
         if settings.transfer_from is not None:
-            check_source(cfg, settings.transfer_from)
+            check_source(cfg, settings.transfer_from, dynamics)
     return cfg
 
 

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from .checks import check_int
+from .checks import check_int, is_int
 from .models import SampledModels, check_activation, mlp_forward
 from .sghmc import SGHMC, SGHMCConfig
 
@@ -81,7 +81,7 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)
-        if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
+        if not self.hidden or any(not is_int(h) or h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive ints, got {self.hidden!r}")
         check_activation(self.activation)
         if self.prior not in PRIORS:
@@ -164,9 +164,7 @@ class MinMaxScaler:
         return z / self.factor()
 
     def copy(self) -> MinMaxScaler:
-        new = MinMaxScaler(self.low.numel(), self.range)
-        new.low, new.high = self.low.clone(), self.high.clone()
-        return new
+        return MinMaxScaler.from_state_dict(self.state_dict())
 
     def state_dict(self) -> dict:
         return {"range": self.range, "low": self.low.clone(), "high": self.high.clone()}

@@ -62,6 +62,15 @@ def reference_curves(figure: str | None = None, task: str | None = None) -> list
     return rows
 
 
+def reference_points(figure: str, task: str) -> dict[str, list[tuple[float, float]]]:
+    """The authors' curves of one figure and task: method -> [(real_steps, return)], sorted by
+    real steps (one read of the CSV for all methods)."""
+    out: dict[str, list[tuple[float, float]]] = {}
+    for row in reference_curves(figure=figure, task=task):
+        out.setdefault(row["method"], []).append((row["real_steps"], row["return"]))
+    return {m: sorted(points) for m, points in out.items()}
+
+
 def plot_run(folder: str | Path) -> Path:
     """Draw one run's learning curve (return vs real steps) into ``folder/curve.png``.
 

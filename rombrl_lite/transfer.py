@@ -19,15 +19,19 @@ import json
 from pathlib import Path
 from typing import Any
 
+from .bnn import BNNConfig
 from .config import ExperimentConfig
+from .ensemble import EnsembleConfig
 from .envs import get_task
 from .experiment import load_checkpoint
 
 
-def check_source(cfg: ExperimentConfig, source_dir: str | Path) -> ExperimentConfig:
-    """The source run's config, after checking that ``cfg`` can transfer from it (ValueError
-    naming the problem otherwise). Reads only config.json and DONE: cheap, before any work, and
-    possible from the committed summaries (checkpoints are not committed)."""
+def check_source(cfg: ExperimentConfig, source_dir: str | Path,
+                 mine: BNNConfig | EnsembleConfig) -> ExperimentConfig:
+    """The source run's config, after checking that ``cfg`` (whose dynamics config is ``mine``)
+    can transfer from it (ValueError naming the problem otherwise). Reads only config.json and
+    DONE: cheap, before any work, and possible from the committed summaries (checkpoints are
+    not committed)."""
     folder = Path(source_dir)
     where = f"options['transfer_from'] = {str(source_dir)!r}"
     if not (folder / "config.json").is_file():
@@ -45,7 +49,6 @@ def check_source(cfg: ExperimentConfig, source_dir: str | Path) -> ExperimentCon
                          f"{(dst.obs_dim, dst.act_dim)}: not the same robot")
     from .algorithms import model_based_settings
 
-    mine = model_based_settings(cfg).dynamics_config(cfg.method, cfg.budget.scale)
     theirs = model_based_settings(source).dynamics_config(source.method, source.budget.scale)
     if (mine.hidden, mine.activation) != (theirs.hidden, theirs.activation):
         raise ValueError(f"{where}: the source's dynamics network is {theirs.hidden} "
