@@ -33,7 +33,7 @@ results_dir: str | None = None  # None: ../results (smoke: _build/smoke/results,
 workers: int | None = None  # None: one single-thread worker per core
 backend: str = "pool"  # "pool" (local processes), "serial" or "ray"
 require_claim: bool | None = None  # None: by profile (see "The claim"); True/False: assert or not
-require_fidelity: bool | None = None  # None/False: not asserted; True: ours/authors >= 0.8
+require_fidelity: bool | None = None  # None/False: not asserted; True: ours/authors at least 0.8
 
 # %%
 from rombrl_lite.notebooks import notebook_dirs
@@ -429,6 +429,17 @@ for ax, task in zip(axes, tasks, strict=True):
                        ("ours", ours), ("ours_batch", batch), ("authors", authors))
                        for n in ("mf", "S_mf", "kind", "ratio", "holds")})
     ax.axhline(ours["R_star"], color="k", ls=":", lw=1)
+    # model-free returns start far below (Hopper's training batch near -2300): cut the y axis
+    # at the model-based curves' range (and the authors' points), so their shape stays legible
+    shown = [y.mean(0) for _, y in mb.values()] + [np.array([v for _, v in pts]) for pts in
+                                                   plotting.reference_points("model_free",
+                                                                             task).values()]
+    low, high = min(float(v.min()) for v in shown), max(float(v.max()) for v in shown)
+    bottom = low - 0.5 * (high - low)
+    if ax.get_ylim()[0] < bottom:
+        ax.set_ylim(bottom=bottom)
+        ax.annotate("y axis cut: model-free curves start below", (0.98, 0.02),
+                    xycoords="axes fraction", ha="right", fontsize=7, color="0.4")
     ax.set(title=f"{task}: S_mf/S_mb {analysis.ratio_text(ours['ratio'], ours['kind'])} "
                  f"(ours), {analysis.ratio_text(authors['ratio'], authors['kind'])} (authors')",
            xscale="log", xlabel="real training transitions (log)", ylabel="return")

@@ -79,8 +79,11 @@ import torch
 from rombrl_lite import analysis, plotting, set_threads
 from rombrl_lite.bnn import BNN, BNNConfig
 from rombrl_lite.config import ExperimentConfig
+from rombrl_lite.envs.tasks import DIFF_DRIVE_GOALS
 from rombrl_lite.envs.toy import toy_function
+from rombrl_lite.experiment import make_algorithm
 from rombrl_lite.online import online_potential
+from rombrl_lite.paths import policy_paths, real_path
 from rombrl_lite.plotting import (
     mean_std_curve,
     method_label,
@@ -88,7 +91,7 @@ from rombrl_lite.plotting import (
     reference_points,
     save_figure,
 )
-from rombrl_lite.results import read_metrics
+from rombrl_lite.results import load_checkpoint, read_metrics
 from rombrl_lite.sweep import sweep
 from rombrl_lite.trpo import flat_grad
 
@@ -225,7 +228,11 @@ print(f"{len(sources) + len(targets)} runs in {time.perf_counter() - start:.0f} 
       f"{workers or os.cpu_count()} worker(s)")
 
 # %%
-runs, wall = {}, [read_metrics(Path(f) / "metrics.csv")[-1]["wall_s"] for f in sources]
+runs, wall, source_final = {}, [], {}
+for (name, method, update, _seed), folder in zip(plan, sources, strict=True):
+    last = read_metrics(Path(folder) / "metrics.csv")[-1]
+    wall.append(last["wall_s"])
+    source_final.setdefault((name, method, update), []).append(last["eval_return_mean"])
 for (name, method, update, seed), folder in zip(plan, targets, strict=True):
     rows = read_metrics(Path(folder) / "metrics.csv")
     wall.append(rows[-1]["wall_s"])
@@ -273,13 +280,15 @@ plt.show()
 # The authors report (docs/method.md §8) that on goal switching the online variants reach
 # ≈ −650 within about 3 iterations while the offline ones take 9-14. Per transfer and method we
 # print the first iteration at which the mean curve of each update reaches the level the
-# authors' online variant reached at its last point (and the final returns). This is a verdict,
+# authors' online variant reached at its last point, the final returns, and the source runs'
+# final return on the original task (mean over seeds): a source that learned little leaves
+# little to transfer. This is a verdict,
 # not an assertion: our budgets (`quick`: 8 iterations) and envs differ from theirs.
 
 # %%
 ahead = {}
-print(f"{'transfer':>15} {'method':>9} {'level':>8} | {'offline: iter':>13} {'final':>8} | "
-      f"{'online: iter':>12} {'final':>8}")
+print(f"{'transfer':>15} {'method':>9} {'level':>8} | {'offline: iter':>13} {'final':>8} "
+      f"{'source':>7} | {'online: iter':>12} {'final':>8} {'source':>7}")
 for name in transfers:
     for method in methods:
         theirs = AUTHORS[name].get(f"online_{method}")
@@ -289,10 +298,11 @@ for name in transfers:
             _, y = analysis.curve(runs[name, method, update])
             mean = y.mean(0)
             hit = np.flatnonzero(mean >= level)
-            cells.append((str(int(hit[0])) if hit.size else "never", float(mean[-1])))
+            cells.append((str(int(hit[0])) if hit.size else "never", float(mean[-1]),
+                          float(np.mean(source_final[name, method, update]))))
         ahead[name, method] = cells[1][1] > cells[0][1]
-        print(f"{name:>15} {method:>9} {level:8.1f} | {cells[0][0]:>13} {cells[0][1]:8.1f} | "
-              f"{cells[1][0]:>12} {cells[1][1]:8.1f}")
+        print(f"{name:>15} {method:>9} {level:8.1f} | {cells[0][0]:>13} {cells[0][1]:8.1f} "
+              f"{cells[0][2]:7.1f} | {cells[1][0]:>12} {cells[1][1]:8.1f} {cells[1][2]:7.1f}")
 print(f"online ahead of offline at the last iteration in {sum(ahead.values())} of {len(ahead)} "
       f"(transfer, method) pairs: "
       + ", ".join(f"{n}/{m}" for (n, m), a in ahead.items() if a))
@@ -306,3 +316,88 @@ print(f"online ahead of offline at the last iteration in {sum(ahead.values())} o
 # evidence either way. The toy figure of section 1 shows the mechanism's price too: the online
 # fit of the new data can forget the old region. *Try this:* rerun with
 # `seeds=[0, 1, 2, 3, 4]`, or at `paper`, and see whether the ordering holds.
+
+# %% [markdown]
+# ## 4. The goal-switching picture: where the robot goes, and where the models say it goes
+# The paper draws the robot's path to the first goal and to the switched one, with the learned
+# model's prediction beside it. Here, for each method and posterior update (first seed): the
+# source run's final policy driving to the old goal (6, −6) (blue), the real positions of all
+# its data (grey), and, after the **first outer iteration on the new task**, the new policy's
+# real path to (6, 6) (black) and the path each of the k posterior samples predicts for the
+# same policy from the same start (thin orange: the policy's deterministic actions fed back
+# through each model, as in the policy search). The first target iteration is re-run here from
+# the source's checkpoint (12-15 s each); that it is the same iteration as the committed run's is
+# checked against its metrics.
+
+# %%
+if "goal_switching" in transfers:
+    seed, (src_task, new_task) = seeds[0], TRANSFERS["goal_switching"]
+    fig, axes = plt.subplots(len(methods), 2, figsize=(10, 4.4 * len(methods)), squeeze=False)
+    gaps = {}
+    print(f"{'method':>9} {'update':>8} | {'real return':>11} {'models: mean':>12} | "
+          f"{'endpoint: gap':>13} {'spread':>6}")
+    for row, method in zip(axes, methods, strict=True):
+        for ax, update in zip(row, UPDATES, strict=True):
+            source = Path(results_dir) / f"{EXPERIMENT}-{update}" / src_task / key(method, update)
+            source = source / f"seed{seed}"
+            before = make_algorithm(config(src_task, method, update, seed))
+            before.load_state_dict(load_checkpoint(source / "checkpoint.pt")["algorithm"])
+            algo = make_algorithm(config(new_task, method, update, seed,
+                                         source=os.path.relpath(source)))
+            first = algo.iterate()  # the target run's first outer iteration, again
+            recorded = runs["goal_switching", method, update][0][0]["eval_return_mean"]
+            assert math.isclose(first["eval_return_mean"], recorded, rel_tol=1e-4), \
+                (first["eval_return_mean"], recorded)
+            new = policy_paths(algo.env, algo.models, algo.policy, algo.task,
+                               algo.cfg.budget.horizon)
+            src_real, _ = real_path(before.env, before.policy, before.cfg.budget.horizon)
+            data = before.x[:, :2].numpy()
+            ax.scatter(data[:, 0], data[:, 1], s=1, c="0.8", label="source data (real)")
+            ax.plot(src_real[:, 0], src_real[:, 1], color="tab:blue", lw=2,
+                    label="source policy, real path")
+            for i, path in enumerate(new.predicted):
+                ax.plot(path[:, 0], path[:, 1], color="tab:orange", lw=0.6, alpha=0.7,
+                        label="models' predicted paths" if i == 0 else None)
+            ax.plot(new.real[:, 0], new.real[:, 1], color="black", lw=2,
+                    label="new policy, real path")
+            for goal, marker in ((DIFF_DRIVE_GOALS[src_task], "tab:blue"),
+                                 (DIFF_DRIVE_GOALS[new_task], "black")):
+                ax.plot(*goal, marker="*", ms=14, color=marker, ls="none")
+            ends = new.predicted[:, -1, :2]  # where each model says the robot ends
+            gap = float((ends - new.real[-1, :2]).norm(dim=1).nanmean())
+            spread = float(ends.std(0).norm())
+            gaps[method, update] = gap, spread
+            ax.set(title=f"{method_label(key(method, update))}, 1st iteration after the switch"
+                   f"\nreal return {new.real_return:.0f}, predicted "
+                   f"{float(new.predicted_returns.nanmean()):.0f}", xlabel="x", ylabel="y",
+                   aspect="equal")
+            ax.grid(alpha=0.3)
+            print(f"{method:>9} {update:>8} | {new.real_return:11.1f} "
+                  f"{float(new.predicted_returns.nanmean()):12.1f} | {gap:13.2f} {spread:6.2f}")
+    axes[0, 0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"Goal switching (6, −6) → (6, 6), seed {seed}: real paths and the k posterior "
+                 f"samples' predicted paths", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, "05_goal_switching_paths", out_dir)
+    plt.show()
+
+# %% [markdown]
+# **What to notice.** Grey is everything the dynamics posterior has seen: the source task's
+# paths, all at y ≲ 0.5. The new goal lies where there are no data, so every model
+# *extrapolates* there. The table prints, per panel, the gap between where the models say the
+# robot ends after T steps and where it really ends (in the task's position units; the two
+# goals are 12 apart), and the spread of the models' endpoints (the norm of their standard
+# deviation in x and y): a posterior that knows it has not seen the region would spread its
+# samples at least as wide as its error. At `quick` it does not: the k samples agree closely
+# with each other and all miss the real path (seed 0: spread 0.05-0.09 against a gap of 3-6,
+# online or offline), so the first policy on the new task is optimised against one shared,
+# confident extrapolation. This is the same under-dispersion that notebook 04's calibration
+# figure measures on Hopper (posterior spread 4-15 % of the one-step error), and a measured
+# reason why the online posterior, which starts from those same confident samples, gains little
+# in the first iterations after the switch.
+
+# %%
+if "goal_switching" in transfers:
+    narrow = {k: g for k, (g, sp) in gaps.items() if sp < g}
+    print(f"models' endpoint spread below their endpoint gap in {len(narrow)} of {len(gaps)} "
+          f"panels (seed {seed})")

@@ -155,15 +155,17 @@ def method_style(key: str) -> dict:
 
 
 def draw_reference(ax, figure: str, task: str, only: set[str] | None = None) -> None:
-    """The authors' points of one figure and task: dashed, a marker per base method, in the
-    method's colour (``only``: the authors' method names to draw)."""
+    """The authors' points of one figure and task: dotted, a marker per base method, in the
+    method's colour, filled for the online variants and open for the others (``only``: the
+    authors' method names to draw)."""
     for name, points in reference_points(figure, task).items():
         if only is not None and name not in only:
             continue
-        base, _, _ = split_method(name)
+        base, online, _ = split_method(name)
         x, y = np.array(points).T
-        ax.plot(x, y, ls=":" if len(points) > 1 else "", lw=1.2, ms=6, mfc="white",
-                marker=BASE_MARKER.get(base, "x"), color=BASE_COLOR.get(base, "k"),
+        color = BASE_COLOR.get(base, "k")
+        ax.plot(x, y, ls=":" if len(points) > 1 else "", lw=1.2, ms=6,
+                mfc=color if online else "white", marker=BASE_MARKER.get(base, "x"), color=color,
                 label=method_label(name, "authors"))
 
 

@@ -66,3 +66,24 @@ def test_an_out_that_is_not_a_png_is_refused_before_drawing(tmp_path):
     with pytest.raises(ValueError, match="must name a .png file"):
         plot_runs([folder], tmp_path / "curve.svg")
     assert not list(tmp_path.glob("*.svg"))
+
+
+def test_authors_online_and_offline_curves_differ_filled_and_open_markers():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgba
+
+    from rombrl_lite.plotting import draw_reference
+
+    fig, ax = plt.subplots()
+    draw_reference(ax, "transfer", "goal_switching")
+    faces = {line.get_label(): to_rgba(line.get_markerfacecolor()) for line in ax.get_lines()}
+    colors = {line.get_label(): to_rgba(line.get_color()) for line in ax.get_lines()}
+    plt.close(fig)
+    assert len(faces) == 6, faces
+    for label, face in faces.items():
+        online = label.lower().startswith("online")
+        assert (face == colors[label]) is online and (face == to_rgba("white")) is not online, \
+            label

@@ -1,5 +1,6 @@
 """SIMULATE: root sampling, rewards, termination, equality with step-by-step predictions."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -295,3 +296,35 @@ def test_the_batch_is_bit_identical_to_the_sort_pad_unsort_predict(monkeypatch, 
     for field in ("obs", "actions", "rewards", "mask", "next_obs"):
         assert torch.equal(getattr(new.batch, field), getattr(old.batch, field)), field
     assert torch.equal(new.model_index, old.model_index)
+
+
+def test_policy_paths_real_episode_is_the_envs_own_and_each_model_predicts_its_own_path():
+    """Known answers: the real path and return equal stepping the environment by hand with the
+    clipped policy mean; model i (s' = s + increments[i]) predicts start + t * increments[i]."""
+    from rombrl_lite.envs import make_env
+    from rombrl_lite.paths import policy_paths
+
+    task, horizon = get_task("diff_drive_switched"), 7
+    policy = policy_for(task, seed=3)
+    models = constant_models(INCREMENTS, task.obs_dim, task.act_dim)
+    paths = policy_paths(make_env("diff_drive_switched", horizon=horizon), models, policy, task,
+                         horizon)
+    env = make_env("diff_drive_switched", horizon=horizon)
+    s, _ = env.reset(seed=0)
+    states, ret, prev = [s], 0.0, torch.zeros(1, task.act_dim)
+    for _ in range(horizon):
+        a, _ = policy.act(torch.as_tensor(s, dtype=torch.float32)[None], prev, None,
+                          deterministic=True)
+        prev = a.clamp(-1, 1)
+        s, r, *_ = env.step(prev[0].numpy())
+        states.append(s)
+        ret += r
+    assert paths.real.shape == (horizon + 1, task.obs_dim)
+    torch.testing.assert_close(paths.real, torch.as_tensor(np.stack(states), dtype=torch.float32))
+    assert paths.real_return == pytest.approx(ret, rel=1e-5)
+    t = torch.arange(horizon + 1, dtype=torch.float32)[:, None]
+    for i, inc in enumerate(INCREMENTS):
+        torch.testing.assert_close(paths.predicted[i], paths.real[0] + inc * t, atol=1e-4,
+                                   rtol=0)
+    assert paths.predicted_returns.shape == (len(INCREMENTS),)
+    assert bool(torch.isfinite(paths.predicted_returns).all())
