@@ -282,38 +282,46 @@ plt.show()
 # print the first iteration at which the mean curve of each update reaches the level the
 # authors' online variant reached at its last point, the final returns, and the source runs'
 # final return on the original task (mean over seeds): a source that learned little leaves
-# little to transfer. This is a verdict,
-# not an assertion: our budgets (`quick`: 8 iterations) and envs differ from theirs.
+# little to transfer. Online counts as *ahead* (or *behind*) only where the difference of the
+# final means exceeds twice its standard error over the seeds; otherwise it is a tie within
+# seed noise. This is a verdict, not an assertion: our budgets (`quick`: 8 iterations) and envs
+# differ from theirs.
 
 # %%
-ahead = {}
+verdicts = {}
 print(f"{'transfer':>15} {'method':>9} {'level':>8} | {'offline: iter':>13} {'final':>8} "
-      f"{'source':>7} | {'online: iter':>12} {'final':>8} {'source':>7}")
+      f"{'source':>7} | {'online: iter':>12} {'final':>8} {'source':>7} | online − offline")
 for name in transfers:
     for method in methods:
         theirs = AUTHORS[name].get(f"online_{method}")
         level = theirs[-1][1] if theirs else math.nan
-        cells = []
+        cells, finals = [], []
         for update in UPDATES:
             _, y = analysis.curve(runs[name, method, update])
             mean = y.mean(0)
             hit = np.flatnonzero(mean >= level)
             cells.append((str(int(hit[0])) if hit.size else "never", float(mean[-1]),
                           float(np.mean(source_final[name, method, update]))))
-        ahead[name, method] = cells[1][1] > cells[0][1]
+            finals.append(y[:, -1])
+        diff = float(finals[1].mean() - finals[0].mean())
+        se = math.sqrt(sum(f.var(ddof=1) / len(f) for f in finals)) if len(seeds) > 1 else math.nan
+        verdicts[name, method] = ("ahead" if diff > 2 * se else "behind" if diff < -2 * se
+                                  else "tie")
         print(f"{name:>15} {method:>9} {level:8.1f} | {cells[0][0]:>13} {cells[0][1]:8.1f} "
-              f"{cells[0][2]:7.1f} | {cells[1][0]:>12} {cells[1][1]:8.1f} {cells[1][2]:7.1f}")
-print(f"online ahead of offline at the last iteration in {sum(ahead.values())} of {len(ahead)} "
-      f"(transfer, method) pairs: "
-      + ", ".join(f"{n}/{m}" for (n, m), a in ahead.items() if a))
+              f"{cells[0][2]:7.1f} | {cells[1][0]:>12} {cells[1][1]:8.1f} {cells[1][2]:7.1f} | "
+              f"{diff:+.1f} ± {se:.1f}: {verdicts[name, method]}")
+for verdict in ("ahead", "tie", "behind"):
+    pairs = [f"{n}/{m}" for (n, m), v in verdicts.items() if v == verdict]
+    print(f"online {verdict} (last iteration, 2 standard errors): {len(pairs)} of "
+          f"{len(verdicts)} (transfer, method) pairs" + (": " + ", ".join(pairs) if pairs else ""))
 
 # %% [markdown]
 # **What to notice.** Compare each colour's solid curve (online) with its dashed one (offline)
 # on the same panel: the paper's claim is that the solid one climbs sooner after the task
 # changes, because the online posterior starts from samples that already fit the old data.
-# The line above counts where that holds at our last iteration; with one to three seeds and
-# 8 iterations at `quick`, a gap smaller than the seeds' spread (the shaded bands) is no
-# evidence either way. The toy figure of section 1 shows the mechanism's price too: the online
+# The lines above count where that holds at our last iteration; with three seeds and 8
+# iterations at `quick`, a gap smaller than two standard errors is called a tie: no evidence
+# either way. The toy figure of section 1 shows the mechanism's price too: the online
 # fit of the new data can forget the old region. *Try this:* rerun with
 # `seeds=[0, 1, 2, 3, 4]`, or at `paper`, and see whether the ordering holds.
 
