@@ -420,10 +420,11 @@ for ax, task in zip(axes, tasks, strict=True):
                 "" if alpha else ", training batch"), alpha=alpha, **method_style(method))
             line.set_linestyle("-" if alpha else ":")
     plotting.draw_reference(ax, "model_free", task)
+    theirs = plotting.reference_points("model_free", task)
     ours = analysis.sample_complexity(mb, {m: analysis.curve(runs[task, m]) for m in MF})
     batch = analysis.sample_complexity(mb, {m: analysis.curve(runs[task, m],
                                                               y="train_return_mean") for m in MF})
-    authors = analysis.sample_complexity(mb, plotting.reference_points("model_free", task))
+    authors = analysis.sample_complexity(mb, theirs)
     claims.append({"task": task, "R_star": round(ours["R_star"], 1), "best_mb": ours["best_mb"],
                    "S_mb": ours["S_mb"]} | {f"{k}_{n}": v[n] for k, v in (
                        ("ours", ours), ("ours_batch", batch), ("authors", authors))
@@ -431,13 +432,8 @@ for ax, task in zip(axes, tasks, strict=True):
     ax.axhline(ours["R_star"], color="k", ls=":", lw=1)
     # model-free returns start far below (Hopper's training batch near -2300): cut the y axis
     # at the model-based curves' range (and the authors' points), so their shape stays legible
-    shown = [y.mean(0) for _, y in mb.values()] + [np.array([v for _, v in pts]) for pts in
-                                                   plotting.reference_points("model_free",
-                                                                             task).values()]
-    low, high = min(float(v.min()) for v in shown), max(float(v.max()) for v in shown)
-    bottom = low - 0.5 * (high - low)
-    if ax.get_ylim()[0] < bottom:
-        ax.set_ylim(bottom=bottom)
+    if plotting.floor_ylim(ax, [y.mean(0) for _, y in mb.values()]
+                           + [np.array(pts)[:, 1] for pts in theirs.values()]):
         ax.annotate("y axis cut: model-free curves start below", (0.98, 0.02),
                     xycoords="axes fraction", ha="right", fontsize=7, color="0.4")
     ax.set(title=f"{task}: S_mf/S_mb {analysis.ratio_text(ours['ratio'], ours['kind'])} "

@@ -69,8 +69,7 @@ def policy_paths(env: gym.Env, models: SampledModels, policy: Policy, task: Task
     order = sim.model_index[:, 0]
     predicted = torch.full((k, horizon + 1, task.obs_dim), float("nan"))
     predicted_returns = torch.full((k,), float("nan"))
-    states = _states(sim.batch)
-    predicted[order, : states.shape[1]] = states
+    predicted[order] = _states(sim.batch)  # simulate pads every row to the horizon
     predicted_returns[order] = sim.batch.episode_returns()
     return Paths(real=real, predicted=predicted, real_return=real_return,
                  predicted_returns=predicted_returns)

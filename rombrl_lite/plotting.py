@@ -193,17 +193,37 @@ def legend_below(fig, axes, title: str | None = None, ncol: int = 3) -> None:
                title_fontsize=9)
 
 
+def _finite_range(arrays) -> tuple[float, float] | None:
+    """(min, max) of the finite values of all ``arrays``; None when there is none."""
+    pts = np.concatenate([np.asarray(v, dtype=float).ravel() for v in arrays])
+    pts = pts[np.isfinite(pts)]
+    return (float(pts.min()), float(pts.max())) if pts.size else None
+
+
 def robust_ylim(ax, values, extra=(), pad: float = 0.15) -> None:
     """y-limits that show the curves, not one outlying first iteration: the range of every
     value of ``values`` (curves) but each curve's first point, and of ``extra`` (e.g. the
     authors' points), padded."""
-    pts = np.concatenate([np.asarray(v, dtype=float)[1:].ravel() for v in values]
-                         + [np.asarray(v, dtype=float).ravel() for v in extra])
-    pts = pts[np.isfinite(pts)]
-    if pts.size:
-        lo, hi = float(pts.min()), float(pts.max())
+    found = _finite_range([np.asarray(v, dtype=float)[1:] for v in values] + list(extra))
+    if found:
+        lo, hi = found
         span = max(hi - lo, 1e-9)
         ax.set_ylim(lo - pad * span, hi + pad * span)
+
+
+def floor_ylim(ax, values, pad: float = 0.5) -> bool:
+    """Raise the bottom of the y axis to ``pad`` x the range of ``values`` below their minimum
+    when other curves reach further down (e.g. model-free runs starting far below the
+    model-based ones); the top stays. Returns whether the axis was cut."""
+    found = _finite_range(values)
+    if not found:
+        return False
+    lo, hi = found
+    bottom = lo - pad * (hi - lo)
+    if ax.get_ylim()[0] >= bottom:
+        return False
+    ax.set_ylim(bottom=bottom)
+    return True
 
 
 #: The figures of reference_curves.csv whose methods are named as ours (the ablation's are not).

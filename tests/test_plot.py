@@ -87,3 +87,21 @@ def test_authors_online_and_offline_curves_differ_filled_and_open_markers():
         online = label.lower().startswith("online")
         assert (face == colors[label]) is online and (face == to_rgba("white")) is not online, \
             label
+
+
+def test_floor_ylim_raises_the_bottom_only_when_other_curves_reach_below():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from rombrl_lite.plotting import floor_ylim
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [-2000.0, 300.0])
+    top = ax.get_ylim()[1]
+    assert floor_ylim(ax, [np.array([0.0, 100.0])], pad=0.5)
+    assert ax.get_ylim() == (-50.0, top)  # 0 - 0.5 x (100 - 0); the top is kept
+    assert not floor_ylim(ax, [np.array([-3000.0, 100.0])])  # nothing reaches below: unchanged
+    assert ax.get_ylim() == (-50.0, top)
+    plt.close(fig)
