@@ -483,7 +483,11 @@ for source, needed in required.items():
 # The first 10 outer iterations of the `paper` profile (2x1024 networks, the paper's 10 000-step
 # fit, 100 TRPO updates) for online BNN+MLP on Hopper and Half Cheetah, 2 seeds, beside
 # `quick`: do the laptop runs tell the same story as the paper's settings at equal data? The
-# paper runs' summaries are read from `results/forward-paper` and drawn when present.
+# paper runs' summaries are read from `results/forward-paper` and drawn when present. The rule,
+# at the authors' reference x (10 000 and 20 000 training transitions): `quick` and `paper`
+# *agree* where the difference of their means is within two standard errors over the seeds
+# (`analysis.compare`; with a single seed on either side the error is unknown and nothing can
+# be called a disagreement).
 
 # %%
 paper_runs = {}
@@ -508,6 +512,19 @@ if paper_runs:
     fig.tight_layout()
     save_figure(fig, "04_paper_vs_quick", out_dir)
     plt.show()
+    for task, group in paper_runs.items():
+        theirs = dict(plotting.reference_points("forward", task).get("online_bnn_mlp", []))
+        for at in (10_000, 20_000):
+            paper, reached = analysis.values_at(group, at)
+            quick = analysis.values_at(runs[task, "online_bnn_mlp"], at)[0]
+            if paper is None or quick is None:
+                print(f"{task} at {at:,}: the paper runs reach {reached:,.0f} so far")
+                continue
+            diff, se, verdict = analysis.compare(quick, paper)
+            print(f"{task} at {at:,}: quick {quick.mean():.1f} ± {quick.std():.1f} "
+                  f"({quick.size} seeds), paper {paper.mean():.1f} ± {paper.std():.1f} "
+                  f"({paper.size}), authors {theirs.get(at, math.nan)}; paper − quick "
+                  f"{diff:+.1f} ± {se:.1f}: {'agree' if verdict == 'tie' else verdict}")
 else:
     print("no paper-profile runs under", Path(results_dir) / "forward-paper")
 

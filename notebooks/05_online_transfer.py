@@ -21,14 +21,14 @@
 # 2. runs the paper's **transfer protocol** (docs/method.md §7): train on the original task,
 #    keep every real transition and the dynamics model, re-initialise the policy, and learn the
 #    new task: differential-drive **goal switching** (goal (6, −6) → (6, 6)), **Backward Snake**
-#    and, at `paper`, **Backward Ant** (forward → backward);
+#    and **Backward Ant** (forward → backward);
 # 3. compares the online and the offline posterior update on the new task, next to the
 #    authors' curves.
 
 # %% tags=["parameters"]
 profile: str = "quick"
 seeds: list[int] | None = None  # None: by profile (smoke [0], quick and paper [0, 1, 2])
-transfers: list[str] | None = None  # None: smoke goal_switching, quick + backward_snake, paper all
+transfers: list[str] | None = None  # None: smoke goal_switching; quick and paper all three
 methods: list[str] | None = None  # None: bnn_lstm, bnn_mlp, me_trpo (each offline and online)
 out_dir: str | None = None  # None: ../figures (smoke: _build/smoke/figures, git-ignored)
 results_dir: str | None = None  # None: ../results (smoke: _build/smoke/results, git-ignored)
@@ -50,7 +50,7 @@ TRANSFERS = {"goal_switching": ("diff_drive", "diff_drive_switched"),
              "backward_ant": ("ant", "backward_ant")}
 if transfers is None:
     transfers = by_profile(profile, smoke=["goal_switching"],
-                           quick=["goal_switching", "backward_snake"], paper=list(TRANSFERS))
+                           quick=list(TRANSFERS), paper=list(TRANSFERS))
 transfers = list(transfers)
 #: the paper's transfer figure: three dynamics/policy pairs, each with both posterior updates
 METHODS = ("bnn_lstm", "bnn_mlp", "me_trpo")
@@ -197,15 +197,16 @@ plt.show()
 #
 # Budgets are the tasks' rows of docs/method.md §7 at this profile (goal switching: T = 200,
 # 400 real steps per iteration, 2x100 tanh dynamics networks; `quick`: 8 outer iterations of at
-# most 20 TRPO iterations). The six variants of the paper's transfer figure: BNN+LSTM, BNN+MLP
+# most 20 TRPO iterations on the new task; Backward Ant's source is notebook 04's `quick` forward
+# Ant, 13 iterations of 4000 transitions, its target 8 of 2000). The six variants of the paper's transfer figure: BNN+LSTM, BNN+MLP
 # and ME-TRPO (the 5-network ensemble; online: each member warm-started and trained on half old,
 # half new minibatches), each with the offline and the online update.
 #
 # | profile | transfers | seeds | runs |
 # |---|---|---|---|
 # | smoke (CI) | goal switching | [0] | 12 (2 iterations each) |
-# | quick | + Backward Snake | [0, 1, 2] | 72 |
-# | paper | + Backward Ant | [0, 1, 2] | 108 (hours: use `backend="ray"`) |
+# | quick | + Backward Snake, Backward Ant | [0, 1, 2] | 108 |
+# | paper | the same three | [0, 1, 2] | 108 (days: use `backend="ray"`) |
 #
 # Finished runs (`DONE`) are re-used, so re-running the notebook only plots; the measured
 # runtimes are in `environment.md`.
@@ -232,11 +233,11 @@ print(f"{len(sources) + len(targets)} runs in {time.perf_counter() - start:.0f} 
       f"{workers or os.cpu_count()} worker(s)")
 
 # %%
-runs, wall, source_final = {}, [], {}
+runs, wall, source_last = {}, [], {}
 for (name, method, update, _seed), folder in zip(plan, sources, strict=True):
     last = read_metrics(Path(folder) / "metrics.csv")[-1]
     wall.append(last["wall_s"])
-    source_final.setdefault((name, method, update), []).append(last["eval_return_mean"])
+    source_last.setdefault((name, method, update), []).append(last)
 for (name, method, update, seed), folder in zip(plan, targets, strict=True):
     rows = read_metrics(Path(folder) / "metrics.csv")
     wall.append(rows[-1]["wall_s"])
@@ -305,7 +306,8 @@ for name in transfers:
             mean = y.mean(0)
             hit = np.flatnonzero(mean >= level)
             cells.append((str(int(hit[0])) if hit.size else "never", float(mean[-1]),
-                          float(np.mean(source_final[name, method, update]))))
+                          float(np.mean([r["eval_return_mean"]
+                                         for r in source_last[name, method, update]]))))
             finals.append(y[:, -1])
         diff, se, verdicts[name, method] = analysis.compare(finals[0], finals[1])
         print(f"{name:>15} {method:>9} {level:8.1f} | {cells[0][0]:>13} {cells[0][1]:8.1f} "
@@ -325,6 +327,51 @@ for verdict in ("ahead", "tie", "behind"):
 # either way. The toy figure of section 1 shows the mechanism's price too: the online
 # fit of the new data can forget the old region. *Try this:* rerun with
 # `seeds=[0, 1, 2, 3, 4]`, or at `paper`, and see whether the ordering holds.
+
+# %% [markdown]
+# The online update can only help through the model: its posterior starts from samples that
+# already fit the old data, the offline one refits from the same data. So, per variant, how
+# well does the model fit the **new** task's held-out episodes after the first outer iteration,
+# next to the source's fit of the old task at its end (held-out one-step MSE in scaled units;
+# the posterior's one-step spread over its error)? Equal numbers for both updates mean there
+# was no model advantage for the online update to pass on.
+
+# %%
+print(f"{'transfer':>15} {'variant':>16} | {'source MSE':>10} | {'new task, first iteration: MSE':>30} "
+      f"{'spread/error':>12}")
+for name in transfers:
+    for method in methods:
+        for update in UPDATES:
+            first = [rows[0] for rows in runs[name, method, update]]
+            source_mse = np.mean([r["model_mse"] for r in source_last[name, method, update]])
+            print(f"{name:>15} {key(method, update):>16} | {source_mse:10.2g} | "
+                  f"{np.mean([r['model_mse'] for r in first]):30.2g} "
+                  f"{np.mean([r['spread_ratio_h1'] for r in first]):12.3f}")
+
+# %% [markdown]
+# **What to notice, panel by panel (`quick`, seeds 0-2; the numbers are those of the committed
+# runs).**
+#
+# * *Goal switching.* All six variants tie online vs offline. BNN+MLP and ME-TRPO reach the
+#   authors' online level (≈ −620) by the third or fourth iteration *both* ways, so the
+#   offline update is not slow here as it is in the paper (9-14 iterations); section 4 shows
+#   why neither update has an edge: after the switch both models extrapolate into a region
+#   the data never visited (the table above: the one-step error on the new task's episodes is
+#   8-26x the source's, of the same order both ways).
+# * *Backward Snake.* All ties, and every variant stays far below the authors' 35-41: the
+#   forward-Snake sources learned little (final returns 4-23), so there is little to transfer;
+#   the models fit the new episodes as well as the old ones (MSE 0.0065-0.010 against the
+#   sources' 0.008-0.009), both ways.
+# * *Backward Ant.* All ties (online − offline at 16 000 transitions: BNN+LSTM +6.9 ± 20.3,
+#   BNN+MLP −1.0 ± 14.8, ME-TRPO +2.9 ± 17.7). At the authors' first point, 10 000
+#   transitions, our **offline** variants are at or above theirs (BNN+LSTM 83 vs 70, ME-TRPO
+#   70 vs 35.5), our online ones below theirs (75 vs 107, 60 vs 89, 63 vs 110): the paper's
+#   gap between the updates is not there at all. The table above
+#   says why: after the first iteration on the new reward the offline and the online models
+#   fit the new episodes equally well (MSE 0.042-0.049 both ways, below the sources' 0.065-0.083
+#   on the old task: the robot is the same and the forward data cover the states), so the
+#   online posterior has no head start to give. The authors' online level (≈ 216-220 at
+#   60 000) lies beyond our 16 000.
 
 # %% [markdown]
 # ## 4. The goal-switching picture: where the robot goes, and where the models say it goes

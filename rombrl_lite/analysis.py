@@ -1,7 +1,8 @@
 """The numbers the notebooks and the README report, computed from metrics rows (tested).
 
 * :func:`curve`: one (task, method)'s runs as an x grid and a seeds x iterations matrix;
-* :func:`value_at`: a run group's mean return at a given x (the ours/authors ratios);
+* :func:`value_at`, :func:`values_at`: a run group's mean (per-seed) return at a given x (the
+  ours/authors ratios);
 * :func:`first_reach` / :func:`authors_first_reach`: the steps at which a curve first reaches a
   level (ours: the first iteration at or above it; the authors' sparse points: joined linearly in
   log10(steps));
@@ -40,16 +41,25 @@ def curve(group: Sequence[Rows], x: str = "train_transitions", y: str = "eval_re
     return xs, np.array([[r[y] for r in rows[:n]] for rows in group], dtype=float)
 
 
+def values_at(group: Sequence[Rows], at: float, x: str = "train_transitions",
+              y: str = "eval_return_mean") -> tuple[np.ndarray | None, float]:
+    """(per-seed values of column ``y``, x reached) at the first iteration whose ``x`` is
+    >= ``at`` (None and the last x when the runs never get there)."""
+    xs, ys = curve(group, x, y)
+    hit = np.flatnonzero(xs >= at - 1e-9)
+    if not hit.size:
+        return None, float(xs[-1])
+    return ys[:, int(hit[0])], float(xs[int(hit[0])])
+
+
 def value_at(group: Sequence[Rows], at: float, x: str = "train_transitions",
              y: str = "eval_return_mean") -> tuple[float, float, float]:
     """(mean, std over seeds, x reached) of column ``y`` at the first iteration whose ``x`` is
     >= ``at`` (NaN, NaN, last x when the runs never get there)."""
-    xs, ys = curve(group, x, y)
-    hit = np.flatnonzero(xs >= at - 1e-9)
-    if not hit.size:
-        return math.nan, math.nan, float(xs[-1])
-    i = int(hit[0])
-    return float(ys[:, i].mean()), float(ys[:, i].std()), float(xs[i])
+    values, reached = values_at(group, at, x, y)
+    if values is None:
+        return math.nan, math.nan, reached
+    return float(values.mean()), float(values.std()), reached
 
 
 def first_reach(x: np.ndarray, y: np.ndarray, level: float) -> float | None:

@@ -14,6 +14,7 @@ from rombrl_lite.analysis import (
     ratio_text,
     sample_complexity,
     value_at,
+    values_at,
 )
 
 
@@ -41,6 +42,9 @@ def test_curve_value_at_and_first_reach():
     mean, std, reached = value_at(group, 10_000)
     assert math.isnan(mean) and reached == 6000
     assert value_at(group, 4000, x="real_steps")[2] == 7000.0
+    values, reached = values_at(group, 5000)
+    assert values.tolist() == [9, 7] and reached == 6000  # per seed, at the first x >= 5000
+    assert values_at(group, 10_000) == (None, 6000.0)
     assert first_reach(x, y.mean(0), 5.0) == 4000 and first_reach(x, y.mean(0), 99) is None
 
 
