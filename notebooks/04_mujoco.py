@@ -481,13 +481,13 @@ for source, needed in required.items():
 # %% [markdown]
 # ## 6. `paper` and `quick` at equal x
 # The first 10 outer iterations of the `paper` profile (2x1024 networks, the paper's 10 000-step
-# fit, 100 TRPO updates) for online BNN+MLP on Hopper and Half Cheetah, 2 seeds, beside
+# fit, 100 TRPO updates) for online BNN+MLP on Hopper and Half Cheetah, seeds 0 and 1, beside
 # `quick`: do the laptop runs tell the same story as the paper's settings at equal data? The
 # paper runs' summaries are read from `results/forward-paper` and drawn when present. The rule,
 # at the authors' reference x (10 000 and 20 000 training transitions): `quick` and `paper`
-# *agree* where the difference of their means is within two standard errors over the seeds
-# (`analysis.compare`; with a single seed on either side the error is unknown and nothing can
-# be called a disagreement).
+# are *not distinguishable* where the difference of their means is within two standard errors
+# over the seeds (`analysis.compare`; with a single seed on either side the error is unknown:
+# then no verdict). With 2 paper seeds against 3 quick ones this is weak evidence either way.
 
 # %%
 paper_runs = {}
@@ -516,15 +516,18 @@ if paper_runs:
         theirs = dict(plotting.reference_points("forward", task).get("online_bnn_mlp", []))
         for at in (10_000, 20_000):
             paper, reached = analysis.values_at(group, at)
-            quick = analysis.values_at(runs[task, "online_bnn_mlp"], at)[0]
+            quick, quick_reached = analysis.values_at(runs[task, "online_bnn_mlp"], at)
             if paper is None or quick is None:
-                print(f"{task} at {at:,}: the paper runs reach {reached:,.0f} so far")
+                print(f"{task} at {at:,}: not reached (paper runs {reached:,.0f}, quick runs "
+                      f"{quick_reached:,.0f})")
                 continue
             diff, se, verdict = analysis.compare(quick, paper)
-            print(f"{task} at {at:,}: quick {quick.mean():.1f} ± {quick.std():.1f} "
-                  f"({quick.size} seeds), paper {paper.mean():.1f} ± {paper.std():.1f} "
-                  f"({paper.size}), authors {theirs.get(at, math.nan)}; paper − quick "
-                  f"{diff:+.1f} ± {se:.1f}: {'agree' if verdict == 'tie' else verdict}")
+            verdict = ("no verdict (1 seed)" if math.isnan(se) else
+                       "not distinguishable" if verdict == "tie" else f"paper {verdict}")
+            print(f"{task} at {at:,}: quick {quick.mean():.1f} (std {quick.std(ddof=1):.1f}, "
+                  f"{quick.size} seeds), paper {paper.mean():.1f} ({paper.size} seed(s)), "
+                  f"authors {theirs.get(at, math.nan):.0f}; paper − quick {diff:+.1f} "
+                  f"± {se:.1f} (SE): {verdict}")
 else:
     print("no paper-profile runs under", Path(results_dir) / "forward-paper")
 

@@ -195,12 +195,13 @@ plt.show()
 # (`train_transitions`, the authors' axis; `real_steps` adds the held-out and evaluation steps).
 # Online runs use the `online_*` methods in both phases.
 #
-# Budgets are the tasks' rows of docs/method.md §7 at this profile (goal switching: T = 200,
-# 400 real steps per iteration, 2x100 tanh dynamics networks; `quick`: 8 outer iterations of at
-# most 20 TRPO iterations on the new task; Backward Ant's source is notebook 04's `quick` forward
-# Ant, 13 iterations of 4000 transitions, its target 8 of 2000). The six variants of the paper's transfer figure: BNN+LSTM, BNN+MLP
-# and ME-TRPO (the 5-network ensemble; online: each member warm-started and trained on half old,
-# half new minibatches), each with the offline and the online update.
+# Budgets are the tasks' rows of docs/method.md §7 at this profile (goal switching: T = 200, 400
+# real steps per iteration, 2x100 tanh dynamics networks; `quick`: 8 outer iterations of at most
+# 20 TRPO iterations on the new task; Backward Ant's source is a forward Ant at notebook 04's
+# `quick` budget, 13 iterations of 4000 transitions, its target 8 of 2000). The six variants of
+# the paper's transfer figure: BNN+LSTM, BNN+MLP and ME-TRPO (the 5-network ensemble; online: each
+# member warm-started and trained on half old, half new minibatches), each with the offline and
+# the online update.
 #
 # | profile | transfers | seeds | runs |
 # |---|---|---|---|
@@ -329,23 +330,25 @@ for verdict in ("ahead", "tie", "behind"):
 # `seeds=[0, 1, 2, 3, 4]`, or at `paper`, and see whether the ordering holds.
 
 # %% [markdown]
-# The online update can only help through the model: its posterior starts from samples that
-# already fit the old data, the offline one refits from the same data. So, per variant, how
-# well does the model fit the **new** task's held-out episodes after the first outer iteration,
-# next to the source's fit of the old task at its end (held-out one-step MSE in scaled units;
-# the posterior's one-step spread over its error)? Equal numbers for both updates mean there
-# was no model advantage for the online update to pass on.
+# The online update can only help through the model. Both targets start from the source's
+# model and keep all its data: the offline update refits it warm-started on everything, the
+# online one applies the KL-regularised update (old/new replay) from its last samples. So, per
+# variant, how well does the model fit the **new** task's held-out episodes after the first
+# outer iteration, next to the source's fit of the old task at its end (held-out one-step MSE
+# in the state's own units; the posterior's one-step spread over its error)? The two MSEs are
+# taken on different episodes: the target's come from its fresh policy, the source's from its
+# trained one.
 
 # %%
-print(f"{'transfer':>15} {'variant':>16} | {'source MSE':>10} | {'new task, first iteration: MSE':>30} "
-      f"{'spread/error':>12}")
+print(f"{'transfer':>15} {'variant':>16} | {'source MSE':>10} | "
+      f"{'new task, 1st iteration: MSE':>28} {'spread/error':>12}")
 for name in transfers:
     for method in methods:
         for update in UPDATES:
             first = [rows[0] for rows in runs[name, method, update]]
             source_mse = np.mean([r["model_mse"] for r in source_last[name, method, update]])
-            print(f"{name:>15} {key(method, update):>16} | {source_mse:10.2g} | "
-                  f"{np.mean([r['model_mse'] for r in first]):30.2g} "
+            print(f"{name:>15} {key(method, update):>16} | {source_mse:10.2e} | "
+                  f"{np.mean([r['model_mse'] for r in first]):28.2e} "
                   f"{np.mean([r['spread_ratio_h1'] for r in first]):12.3f}")
 
 # %% [markdown]
@@ -355,23 +358,27 @@ for name in transfers:
 # * *Goal switching.* All six variants tie online vs offline. BNN+MLP and ME-TRPO reach the
 #   authors' online level (≈ −620) by the third or fourth iteration *both* ways, so the
 #   offline update is not slow here as it is in the paper (9-14 iterations); section 4 shows
-#   why neither update has an edge: after the switch both models extrapolate into a region
-#   the data never visited (the table above: the one-step error on the new task's episodes is
-#   8-26x the source's, of the same order both ways).
+#   one reason neither update has an edge: after the switch both models extrapolate into a
+#   region the data never visited (the table above: the one-step error on the new task's
+#   episodes is 8-25x the source's, of the same order both ways). The ensemble's one-step
+#   spread is 1.2-1.3x its error here, the BNN's 0.16-0.19x (section 4: over 200 steps both
+#   spread less than they miss).
 # * *Backward Snake.* All ties, and every variant stays far below the authors' 35-41: the
-#   forward-Snake sources learned little (final returns 4-23), so there is little to transfer;
+#   forward-Snake sources learned little (final returns 4-18), so there is little to transfer;
 #   the models fit the new episodes as well as the old ones (MSE 0.0065-0.010 against the
 #   sources' 0.008-0.009), both ways.
 # * *Backward Ant.* All ties (online − offline at 16 000 transitions: BNN+LSTM +6.9 ± 20.3,
 #   BNN+MLP −1.0 ± 14.8, ME-TRPO +2.9 ± 17.7). At the authors' first point, 10 000
-#   transitions, our **offline** variants are at or above theirs (BNN+LSTM 83 vs 70, ME-TRPO
-#   70 vs 35.5), our online ones below theirs (75 vs 107, 60 vs 89, 63 vs 110): the paper's
-#   gap between the updates is not there at all. The table above
-#   says why: after the first iteration on the new reward the offline and the online models
-#   fit the new episodes equally well (MSE 0.042-0.049 both ways, below the sources' 0.065-0.083
-#   on the old task: the robot is the same and the forward data cover the states), so the
-#   online posterior has no head start to give. The authors' online level (≈ 216-220 at
-#   60 000) lies beyond our 16 000.
+#   transitions (point estimates ± their standard error over our 3 seeds), our offline
+#   variants lie at or above theirs (BNN+LSTM 83 ± 19 vs 70, ME-TRPO 70 ± 25 vs 35.5; BNN+MLP
+#   67 ± 13, no offline point of theirs), our online ones below (75 ± 18 vs 107, 60 ± 20 vs
+#   89, 63 ± 16 vs 110): we see no gap between the updates (online − offline at 10 000:
+#   BNN+LSTM −7.5 ± 25.9, ME-TRPO −7.1 ± 29.4), and three seeds rule out the authors' ME-TRPO
+#   gap (+74.5), not their BNN+LSTM one (+37). After the first iteration on the new reward the
+#   offline and the online models are indistinguishable by the table above (held-out MSE
+#   0.042-0.049 both ways, spread/error 0.11-0.12 for the BNN, 0.50-0.52 for the ensemble), so
+#   by this measure the online posterior has no head start to pass on. The authors' online
+#   levels (179-220 at 60 000) lie beyond our 16 000.
 
 # %% [markdown]
 # ## 4. The goal-switching picture: where the robot goes, and where the models say it goes

@@ -1,8 +1,8 @@
 """The numbers the notebooks and the README report, computed from metrics rows (tested).
 
 * :func:`curve`: one (task, method)'s runs as an x grid and a seeds x iterations matrix;
-* :func:`value_at`, :func:`values_at`: a run group's mean (per-seed) return at a given x (the
-  ours/authors ratios);
+* :func:`value_at`: a run group's mean and std at a given x (the ours/authors ratios);
+  :func:`values_at`: its per-seed values there (for :func:`compare`);
 * :func:`first_reach` / :func:`authors_first_reach`: the steps at which a curve first reaches a
   level (ours: the first iteration at or above it; the authors' sparse points: joined linearly in
   log10(steps));
@@ -44,7 +44,8 @@ def curve(group: Sequence[Rows], x: str = "train_transitions", y: str = "eval_re
 def values_at(group: Sequence[Rows], at: float, x: str = "train_transitions",
               y: str = "eval_return_mean") -> tuple[np.ndarray | None, float]:
     """(per-seed values of column ``y``, x reached) at the first iteration whose ``x`` is
-    >= ``at`` (None and the last x when the runs never get there)."""
+    >= ``at`` (None and the last x when the runs never get there). Like :func:`curve`, it
+    looks only at the iterations every run has, so one short run holds the others back."""
     xs, ys = curve(group, x, y)
     hit = np.flatnonzero(xs >= at - 1e-9)
     if not hit.size:
