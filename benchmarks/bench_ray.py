@@ -33,9 +33,10 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+OUTER = 8  #: outer iterations per run, unless --outer says otherwise
 
 
-def configs(runs: int, outer: int = 8):
+def configs(runs: int, outer: int = OUTER):
     from rombrl_lite.config import ExperimentConfig
 
     out = []
@@ -46,7 +47,7 @@ def configs(runs: int, outer: int = 8):
     return out
 
 
-def measure(backend: str, workers: int, runs: int, outer: int = 8) -> dict:
+def measure(backend: str, workers: int, runs: int, outer: int = OUTER) -> dict:
     """One timed sweep in this process (call in a fresh one)."""
     from rombrl_lite.sweep import sweep
 
@@ -87,7 +88,8 @@ def _fresh(backend: str, workers: int, runs: int, outer: int) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def run(quick: bool = False, runs: int | None = None, outer: int = 8) -> dict[str, str]:
+def run(quick: bool = False, runs: int | None = None, outer: int = OUTER
+        ) -> dict[str, str]:
     from .common import header
 
     runs = runs or (4 if quick else 8)
@@ -116,7 +118,7 @@ def run(quick: bool = False, runs: int | None = None, outer: int = 8) -> dict[st
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=None)
-    parser.add_argument("--outer", type=int, default=8, help="outer iterations per run")
+    parser.add_argument("--outer", type=int, default=OUTER, help="outer iterations per run")
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--measure", nargs=2, metavar=("BACKEND", "WORKERS"),
                         help="time one sweep in this process")
