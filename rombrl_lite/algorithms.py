@@ -54,7 +54,7 @@ from .loop import (
     new_policy,
 )
 from .models import SampledModels
-from .online import fit_online
+from .online import COMPACT, fit_online
 from .rollout import collect
 from .simulate import model_returns, simulate
 from .trajectories import Trajectories, split_steps
@@ -69,7 +69,9 @@ class ModelBased(RealEnvMethod):
 
     ``self.models`` holds the latest posterior samples (or ensemble members); the online update
     starts from them, so they are checkpointed for the online methods (offline, the next fit
-    depends only on the chain's position, i.e. the network, and they are not).
+    depends only on the chain's position, i.e. the network, and they are not). Of the samples
+    the next online fit needs only their log-likelihoods of the data: a compacted checkpoint
+    (``rombrl-lite compact``) keeps those instead (``self.models_loglik``), and resumes the same.
     """
 
     settings: ModelBasedSettings
@@ -98,6 +100,8 @@ class ModelBased(RealEnvMethod):
         self.starts = torch.zeros(0, task.obs_dim)
         self.n_old = 0  # training rows collected before this iteration (the online update's D_l)
         self.models: SampledModels | None = None
+        # what a compacted checkpoint keeps of self.models: their log-likelihoods of the data
+        self.models_loglik: torch.Tensor | None = None
         # The re-initialisation rule: best real return so far, iterations since it improved.
         self.best_real, self.non_increasing, self.policy_resets = -math.inf, 0, 0
         if s.transfer_from is not None:  # keep the source's data and model, not its policy
@@ -155,10 +159,12 @@ class ModelBased(RealEnvMethod):
         """Step 2: the posterior on all training data, warm-started from the current chain (or
         members); the online methods (after the first iteration) from the previous samples, the
         data of earlier iterations and this iteration's new data (docs/method.md §5)."""
-        if self.settings.online and self.models is not None and self.n_old > 0:
+        previous = self.models if self.models is not None else self.models_loglik
+        self.models_loglik = None
+        if self.settings.online and previous is not None and self.n_old > 0:
             n = self.n_old
             return fit_online(self.dynamics, self.x[:n], self.y[:n], self.x[n:], self.y[n:],
-                              self.models)
+                              previous)
         return self.dynamics.fit(self.x, self.y)
 
     def check_models(self, holdout_episodes: Trajectories | None) -> dict[str, float]:
@@ -239,7 +245,9 @@ class ModelBased(RealEnvMethod):
                 "reset_rule": {"best_real": self.best_real, "non_increasing": self.non_increasing,
                                "policy_resets": self.policy_resets},
                 "models": (self.models.state_dict() if self.models is not None
-                           and self.settings.online else None)}
+                           and self.settings.online else
+                           {COMPACT: self.models_loglik} if self.models_loglik is not None
+                           else None)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)
@@ -252,13 +260,18 @@ class ModelBased(RealEnvMethod):
 
     def take_data_and_model(self, state: dict[str, Any]) -> None:
         """Take the dynamics chain (or members), the real data and (if present) the posterior
-        samples of a :meth:`state_dict`: a resume, or a transfer source."""
+        samples of a :meth:`state_dict` (or, from a compacted checkpoint, their
+        log-likelihoods of the data): a resume, or a transfer source."""
         self.dynamics.load_state_dict(state["dynamics"])
         data = state["data"]
         self.x, self.y, self.starts = data["x"].clone(), data["y"].clone(), data["starts"].clone()
         self.n_old = data.get("n_old", self.x.shape[0])
-        self.models = (SampledModels.from_state_dict(state["models"])
-                       if state.get("models") is not None else None)
+        models = state.get("models")
+        self.models, self.models_loglik = None, None
+        if isinstance(models, dict) and COMPACT in models:
+            self.models_loglik = models[COMPACT].clone()
+        elif models is not None:
+            self.models = SampledModels.from_state_dict(models)
 
 
 def transitions(batch: Trajectories) -> tuple[torch.Tensor, torch.Tensor]:

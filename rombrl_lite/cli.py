@@ -139,6 +139,18 @@ def _plot(args) -> int:
     return 0
 
 
+def _compact(args) -> int:
+    from .experiment import compact_checkpoint
+
+    for folder in args.folders:
+        before, after = compact_checkpoint(folder)
+        print(f"{folder}: " + (f"checkpoint.pt {before / 1e6:.1f} MB -> {after / 1e6:.1f} MB"
+                               if after < before else
+                               f"checkpoint.pt ({before / 1e6:.1f} MB) holds no posterior "
+                               f"samples (already compact, or an offline or model-free run)"))
+    return 0
+
+
 def _list(args) -> int:
     from .config import METHODS, option_names
     from .envs import TASKS
@@ -262,6 +274,12 @@ def build_parser() -> argparse.ArgumentParser:
     _debug_flag(plot, argparse.SUPPRESS)
     plot.set_defaults(func=_plot)
 
+    comp = sub.add_parser("compact", help="shrink stopped runs' checkpoints to what resuming "
+                                          "needs (to commit a long run's resume point)")
+    comp.add_argument("folders", nargs="+", metavar="RUN_FOLDER")
+    _debug_flag(comp, argparse.SUPPRESS)
+    comp.set_defaults(func=_compact)
+
     lst = sub.add_parser("list", help="list tasks, methods, options, profiles and notebooks")
     _debug_flag(lst, argparse.SUPPRESS)
     lst.set_defaults(func=_list)
@@ -291,7 +309,8 @@ _OS_HINTS = {
     errno.EDQUOT: "the disk quota is used up",
 }
 _OS_TARGET = {"run": "--results-dir / --out-dir", "sweep": "--results-dir",
-              "figures": "--figures-dir / --results-dir", "plot": "--out"}
+              "figures": "--figures-dir / --results-dir", "plot": "--out",
+              "compact": "RUN_FOLDER"}
 
 
 def describe(err: BaseException, command: str) -> str:

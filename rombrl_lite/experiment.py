@@ -213,6 +213,52 @@ def run(
     return folder
 
 
+def compact_checkpoint(folder: str | Path) -> tuple[int, int]:
+    """Shrink a stopped run's ``checkpoint.pt`` to what resuming it needs; return its size in
+    bytes before and after.
+
+    An online run checkpoints its k posterior samples (or ensemble members) because the next
+    online fit starts from them, but that fit reads them only through their log-likelihoods of
+    the data so far ([k, N], :func:`rombrl_lite.online.data_log_likelihood`). This stores those
+    instead (a paper-size BNN's 20 samples of 2x1024 networks: about 90 MB -> 5 MB), computed
+    with the torch thread count the run recorded, so that the resumed run ends with the same
+    metrics as an uninterrupted one (tested): a long run's resume point small enough to commit,
+    and go on with on another machine. The samples themselves are gone from the file. A
+    checkpoint without samples (offline and model-free runs keep none) or already compact is
+    left as it is. Refused while a process is writing the run (its lock)."""
+    from .models import SampledModels
+    from .online import COMPACT, data_log_likelihood
+
+    folder = Path(folder)
+    path = folder / "checkpoint.pt"
+    if not path.is_file():
+        raise BadRunFolder(f"{folder} has no checkpoint.pt to compact")
+    with run_lock(folder):
+        before = path.stat().st_size
+        state = load_checkpoint(path, hint="It was left in place.")
+        algorithm = state.get("algorithm") if isinstance(state, dict) else None
+        if not isinstance(algorithm, dict) or not isinstance(algorithm.get("data"), dict):
+            raise CorruptCheckpoint(f"{path} holds no model-based run state (no algorithm data)")
+        models = algorithm.get("models")
+        if models is None or (isinstance(models, dict) and COMPACT in models):
+            return before, before
+        threads = read_config(folder).get("provenance", {}).get("threads")
+        previous_threads = torch.get_num_threads()
+        torch.set_num_threads(int(threads or previous_threads))
+        try:
+            data = algorithm["data"]
+            loglik = data_log_likelihood(SampledModels.from_state_dict(models), data["x"],
+                                         data["y"])
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError):
+            raise CorruptCheckpoint(f"{path}: its posterior samples or data cannot be read; it "
+                                    f"was left in place") from None
+        finally:
+            torch.set_num_threads(previous_threads)
+        algorithm["models"] = {COMPACT: loglik}
+        save_checkpoint(path, state)
+        return before, path.stat().st_size
+
+
 def check_finished(folder: Path, record: dict[str, Any], outer: int) -> bool:
     """For a folder with ``DONE``: is it this run, finished, with a complete metrics.csv?
 

@@ -99,26 +99,40 @@ class OnlinePotential:
         return ((n_new * t["new"] + n_old * t["kl"] + t["prior"]) / self.num_data).sum()
 
 
+COMPACT = "data_log_likelihood"
+"""The key of a compacted checkpoint's ``models`` entry: :func:`data_log_likelihood` of the data."""
+
+
+def data_log_likelihood(previous: SampledModels, x_old: torch.Tensor,
+                        y_old: torch.Tensor) -> torch.Tensor:
+    """[k, N_old]: log p(y | x, θ_i) of every old row under each previous sample, all that the
+    next online fit needs of the samples (a compacted checkpoint keeps this instead of them:
+    ``rombrl_lite.experiment.compact_checkpoint``)."""
+    with torch.no_grad():
+        return previous.log_likelihood(x_old, y_old)
+
+
 def online_potential(model: StackedRegressor, x_old, y_old, x_new, y_new,
-                     previous: SampledModels) -> OnlinePotential:
+                     previous: SampledModels | torch.Tensor) -> OnlinePotential:
     """The potential of the next online fit (docs/method.md §5): the scalers widen over all the
     data (as in the offline fit), and the previous samples' likelihoods of the old data give
     the KL term's weights. ``x_old, y_old``: D_l; ``x_new, y_new``: the new data;
-    ``previous``: the k samples (or members) fitted on D_l."""
-    if not isinstance(previous, SampledModels):
-        raise TypeError(f"previous must be the last fit's SampledModels, got "
-                        f"{type(previous).__name__}")
+    ``previous``: the k samples (or members) fitted on D_l, or their
+    :func:`data_log_likelihood` of D_l ([k, |D_l|])."""
+    if not isinstance(previous, (SampledModels, torch.Tensor)):
+        raise TypeError(f"previous must be the last fit's SampledModels (or their log-"
+                        f"likelihoods of the old data), got {type(previous).__name__}")
     x_old, x_new = as_2d("x_old", x_old, model.in_dim), as_2d("x_new", x_new, model.in_dim)
     y_old, y_new = as_2d("y_old", y_old, model.out_dim), as_2d("y_new", y_new, model.out_dim)
     n_old = x_old.shape[0]
     xs, ys = model.widen_and_scale(torch.cat([x_old, x_new]), torch.cat([y_old, y_new]))
-    with torch.no_grad():
-        old_loglik = previous.log_likelihood(x_old, y_old)
+    old_loglik = (previous if isinstance(previous, torch.Tensor)
+                  else data_log_likelihood(previous, x_old, y_old))
     return OnlinePotential(model, xs[:n_old], ys[:n_old], xs[n_old:], ys[n_old:], old_loglik)
 
 
 def fit_online(model: StackedRegressor, x_old, y_old, x_new, y_new,
-               previous: SampledModels) -> SampledModels:
+               previous: SampledModels | torch.Tensor) -> SampledModels:
     """The next posterior samples (BNN) or members (ensemble) from the previous ones: the
     model's schedule (SGHMC, or Adam) on :func:`online_potential`, warm-started."""
     potential = online_potential(model, x_old, y_old, x_new, y_new, previous)

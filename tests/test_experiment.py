@@ -155,3 +155,48 @@ def test_stop_at_leaves_a_resumable_run_that_ends_like_an_uninterrupted_one(tmp_
         _deterministic_columns(read_metrics(straight / "metrics.csv"))
     with pytest.raises(ValueError, match="stop_at must be a positive int"):
         run(cfg, out_dir=tmp_path / "never", progress=False, stop_at=0)
+
+
+def test_a_compacted_checkpoint_resumes_to_the_same_metrics(tmp_path):
+    import torch
+
+    from rombrl_lite.config import Budget
+    from rombrl_lite.experiment import compact_checkpoint
+    from rombrl_lite.online import COMPACT
+    from rombrl_lite.results import load_checkpoint, save_checkpoint
+
+    cfg = ExperimentConfig(TASK, "online_bnn_mlp", profile="smoke", seed=0,
+                           budget=Budget(200, 200, 3, 400, 1, holdout=200))
+    straight = run(cfg, out_dir=tmp_path / "straight", progress=False)
+    folder = run(cfg, out_dir=tmp_path / "split", progress=False, stop_at=2)
+    dropped = tmp_path / "dropped"  # the negative control: resumed without the samples at all
+    dropped.mkdir()
+    for name in ("config.json", "metrics.csv"):
+        (dropped / name).write_bytes((folder / name).read_bytes())
+    state = load_checkpoint(folder / "checkpoint.pt")
+    state["algorithm"]["models"] = None
+    save_checkpoint(dropped / "checkpoint.pt", state)
+
+    result = subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(folder)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "MB ->" in result.stdout
+    algorithm = torch.load(folder / "checkpoint.pt", weights_only=True)["algorithm"]
+    loglik = algorithm["models"][COMPACT]
+    assert loglik.shape[1] == algorithm["data"]["x"].shape[0] and torch.isfinite(loglik).all()
+    size = (folder / "checkpoint.pt").stat().st_size
+    assert compact_checkpoint(folder) == (size, size), "already compact: left as it is"
+
+    run(cfg, out_dir=folder, progress=False)
+    run(cfg, out_dir=dropped, progress=False)
+    want = _deterministic_columns(read_metrics(straight / "metrics.csv"))
+    assert _deterministic_columns(read_metrics(folder / "metrics.csv")) == want
+    assert _deterministic_columns(read_metrics(dropped / "metrics.csv"))[2] != want[2], \
+        "without the samples the resume must differ, else this test proves nothing"
+
+
+def test_compact_names_a_folder_without_a_checkpoint(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(tmp_path)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert f"{tmp_path} has no checkpoint.pt to compact" in result.stderr

@@ -4,7 +4,12 @@ import pytest
 import torch
 
 from rombrl_lite.bnn import BNN, BNNConfig
-from rombrl_lite.online import OnlinePotential, fit_online, online_potential
+from rombrl_lite.online import (
+    OnlinePotential,
+    data_log_likelihood,
+    fit_online,
+    online_potential,
+)
 
 
 def _config(**kw):
@@ -125,3 +130,17 @@ def test_online_potential_is_the_hand_built_one():
         torch.testing.assert_close(getattr(built, name), getattr(pot, name))
     with pytest.raises(TypeError, match="previous must be the last fit's SampledModels"):
         online_potential(bnn, x_old, y_old, x_new, y_new, previous=None)
+
+
+def test_online_potential_from_the_samples_log_likelihoods_is_the_same():
+    """What a compacted checkpoint keeps (data_log_likelihood of the old data) builds exactly
+    the potential that the samples themselves build; a tensor of the wrong width is named."""
+    bnn, _, previous, (x_old, y_old, x_new, y_new) = _setup()
+    built = online_potential(bnn, x_old, y_old, x_new, y_new, previous)
+    loglik = data_log_likelihood(previous, x_old, y_old)
+    assert loglik.shape == (len(previous), x_old.shape[0])
+    again = online_potential(bnn, x_old, y_old, x_new, y_new, loglik)
+    assert torch.equal(again.weights, built.weights)
+    assert torch.equal(again.reference, built.reference)
+    with pytest.raises(ValueError, match=rf"old_loglik must be \[k, {x_old.shape[0]}\]"):
+        online_potential(bnn, x_old, y_old, x_new, y_new, loglik[:, 1:])
