@@ -505,6 +505,10 @@ if paper_runs:
             x, y = analysis.curve(g)
             line = mean_std_curve(ax, x, y, f"online BNN+MLP, {name} ({len(g)} seeds)")
             line.set_linestyle(style)
+        for i, rows in enumerate(group):  # each paper seed alone: one being resumed is shorter
+            x, y = analysis.curve([rows])
+            ax.plot(x, y[0], color=line.get_color(), lw=0.8, alpha=0.7,
+                    label="paper, each seed" if i == 0 else None)
         plotting.draw_reference(ax, "forward", task, only={"online_bnn_mlp"})
         ax.set(title=task, xlabel="real training transitions", ylabel="evaluation return")
         ax.grid(alpha=0.3)
@@ -518,8 +522,11 @@ if paper_runs:
             paper, reached = analysis.values_at(group, at)
             quick, quick_reached = analysis.values_at(runs[task, "online_bnn_mlp"], at)
             if paper is None or quick is None:
-                print(f"{task} at {at:,}: not reached (paper runs {reached:,.0f}, quick runs "
-                      f"{quick_reached:,.0f})")
+                alone = [f"{v[0]:.1f}" for v in (analysis.values_at([r], at)[0] for r in group)
+                         if v is not None]
+                print(f"{task} at {at:,}: not reached by every run (paper runs {reached:,.0f}, "
+                      f"quick runs {quick_reached:,.0f}); the paper seeds that reach it: "
+                      f"{', '.join(alone) or 'none'} (no verdict)")
                 continue
             diff, se, verdict = analysis.compare(quick, paper)
             verdict = ("no verdict (1 seed)" if math.isnan(se) else

@@ -220,7 +220,7 @@ def compact_checkpoint(folder: str | Path) -> tuple[int, int]:
     An online run checkpoints its k posterior samples (or ensemble members) because the next
     online fit starts from them, but that fit reads them only through their log-likelihoods of
     the data so far ([k, N], :func:`rombrl_lite.online.data_log_likelihood`). This stores those
-    instead (a paper-size BNN's 20 samples of 2x1024 networks: about 90 MB -> 5 MB), computed
+    instead (a paper-size BNN's 20 samples of 2x1024 networks: 91-94 MB -> 6-7 MB), computed
     with the torch thread count the run recorded, so that the resumed run ends with the same
     metrics as an uninterrupted one (tested): a long run's resume point small enough to commit,
     and go on with on another machine. The samples themselves are gone from the file. A
