@@ -483,7 +483,8 @@ for source, needed in required.items():
 # The first 10 outer iterations of the `paper` profile (2x1024 networks, the paper's 10 000-step
 # fit, 100 TRPO updates) for online BNN+MLP on Hopper and Half Cheetah, seeds 0 and 1, beside
 # `quick`: do the laptop runs tell the same story as the paper's settings at equal data? The
-# paper runs' summaries are read from `results/forward-paper` and drawn when present. The rule,
+# paper runs' summaries are read from `results/forward-paper` and drawn when present (the
+# dashed mean over the iterations every paper seed has, a thin line per seed). The rule,
 # at the authors' reference x (10 000 and 20 000 training transitions): `quick` and `paper`
 # are *not distinguishable* where the difference of their means is within two standard errors
 # over the seeds (`analysis.compare`; with a single seed on either side the error is unknown:

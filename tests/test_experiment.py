@@ -195,8 +195,16 @@ def test_a_compacted_checkpoint_resumes_to_the_same_metrics(tmp_path):
         "without the samples the resume must differ, else this test proves nothing"
 
 
-def test_compact_names_a_folder_without_a_checkpoint(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(tmp_path)],
-                            capture_output=True, text=True, timeout=60)
+def test_compact_names_a_missing_or_corrupt_checkpoint_and_keeps_the_file(tmp_path):
+    def compact():
+        return subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(tmp_path)],
+                              capture_output=True, text=True, timeout=60)
+
+    result = compact()
     assert result.returncode == 2
     assert f"{tmp_path} has no checkpoint.pt to compact" in result.stderr
+    (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    result = compact()
+    assert result.returncode == 2
+    assert "checkpoint.pt cannot be read as a checkpoint" in result.stderr
+    assert (tmp_path / "checkpoint.pt").read_bytes() == b"not a checkpoint"
