@@ -244,10 +244,14 @@ class ModelBased(RealEnvMethod):
                          "n_old": self.n_old},
                 "reset_rule": {"best_real": self.best_real, "non_increasing": self.non_increasing,
                                "policy_resets": self.policy_resets},
-                "models": (self.models.state_dict() if self.models is not None
-                           and self.settings.online else
-                           {COMPACT: self.models_loglik} if self.models_loglik is not None
-                           else None)}
+                "models": self._models_state()}
+
+    def _models_state(self) -> dict[str, Any] | None:
+        """What the next online fit needs of the last one: the samples (or members); resumed
+        from a compacted checkpoint and not refitted yet, their log-likelihoods of the data."""
+        if self.models is not None and self.settings.online:
+            return self.models.state_dict()
+        return {COMPACT: self.models_loglik} if self.models_loglik is not None else None
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)

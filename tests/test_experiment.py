@@ -22,6 +22,11 @@ def _cli(folder, seed=0):
             "--threads", "1"]
 
 
+def _compact_cli(folder):
+    return subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(folder)],
+                          capture_output=True, text=True, timeout=120)
+
+
 def _deterministic_columns(rows):
     """Everything but wall-clock timings (columns ending in _s)."""
     return [{k: v for k, v in r.items() if not k.endswith("_s")} for r in rows]
@@ -177,8 +182,7 @@ def test_a_compacted_checkpoint_resumes_to_the_same_metrics(tmp_path):
     state["algorithm"]["models"] = None
     save_checkpoint(dropped / "checkpoint.pt", state)
 
-    result = subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(folder)],
-                            capture_output=True, text=True, timeout=120)
+    result = _compact_cli(folder)
     assert result.returncode == 0, result.stderr
     assert "MB ->" in result.stdout
     algorithm = torch.load(folder / "checkpoint.pt", weights_only=True)["algorithm"]
@@ -196,15 +200,11 @@ def test_a_compacted_checkpoint_resumes_to_the_same_metrics(tmp_path):
 
 
 def test_compact_names_a_missing_or_corrupt_checkpoint_and_keeps_the_file(tmp_path):
-    def compact():
-        return subprocess.run([sys.executable, "-m", "rombrl_lite.cli", "compact", str(tmp_path)],
-                              capture_output=True, text=True, timeout=60)
-
-    result = compact()
+    result = _compact_cli(tmp_path)
     assert result.returncode == 2
     assert f"{tmp_path} has no checkpoint.pt to compact" in result.stderr
     (tmp_path / "checkpoint.pt").write_bytes(b"not a checkpoint")
-    result = compact()
+    result = _compact_cli(tmp_path)
     assert result.returncode == 2
     assert "checkpoint.pt cannot be read as a checkpoint" in result.stderr
     assert (tmp_path / "checkpoint.pt").read_bytes() == b"not a checkpoint"
