@@ -1,12 +1,13 @@
 """``python -m benchmarks``: every benchmark, then every headline ratio in one table.
 
-Parts (``--list``): sghmc (SGHMC vs Adam step, 1 and 2 threads), fit (one paper fit, Hopper,
-2 threads, float32 and bf16, with its time breakdown), posterior (float32 vs bf16 posterior,
-Hopper and toy), rollout (simulate vs the bare stacked forward, float32 and bf16, and the memory
-bandwidth), forward (stacked forward throughput), ray (sweep scaling on Ray and the pool),
-memory (peak RSS of a paper-scale Ant run and a quick worker), trpo (one TRPO update vs
-sb3-contrib). ``--only``/``--skip`` select parts, ``--quick`` shortens each (a few minutes in
-all, against roughly half an hour). Run one benchmark at a time on a shared machine: the
+Parts (``--list``): iteration (one real paper-scale outer iteration, phase by phase, against the
+machine's bounds, 1 and 2 workers), sghmc (SGHMC vs Adam step, 1 and 2 threads), fit (one paper
+fit, Hopper, 2 threads, float32 and bf16, with its time breakdown), posterior (float32 vs bf16
+posterior, Hopper and toy), rollout (simulate vs the bare stacked forward, float32 and bf16, and
+the memory bandwidth), forward (stacked forward throughput), ray (sweep scaling on Ray and the
+pool), memory (peak RSS of a paper-scale Ant run and a quick worker), trpo (one TRPO update vs
+sb3-contrib). ``--only``/``--skip`` select parts, ``--quick`` shortens each (a few minutes in all,
+against roughly half an hour). Run one benchmark at a time on a shared machine: the
 ratios are measured within one run, interleaved, but the absolute numbers move with the load.
 """
 
@@ -38,13 +39,15 @@ def parts() -> dict[str, Callable[[bool], dict[str, str]]]:
     from . import (
         bench_dynamics,
         bench_fit,
+        bench_iteration,
         bench_memory,
         bench_posterior,
         bench_ray,
         bench_simulate,
     )
 
-    return {"sghmc": bench_dynamics.run, "fit": bench_fit.run, "posterior": bench_posterior.run,
+    return {"iteration": bench_iteration.run, "sghmc": bench_dynamics.run, "fit": bench_fit.run,
+            "posterior": bench_posterior.run,
             "rollout": bench_simulate.run, "forward": bench_dynamics.run_forward,
             "ray": bench_ray.run, "memory": bench_memory.run, "trpo": _trpo}
 

@@ -3,13 +3,12 @@
 1. ``sghmc``: one full training step (zero_grad, cost, backward, step) of scale-adapted SGHMC,
    burn-in and sampling phases, against torch's default Adam, on the paper's MuJoCo network:
    2x1024 ReLU, minibatch 100, input 24, output 18 (HalfCheetah-sized), on 1 and 2 torch
-   threads. SGHMC is timed without and with its background thread (noise drawn during
-   backward, ``prefetch_noise`` called as ``BNN.fit`` does; burn-in look-ahead), which it uses
-   by default only when a core is free (``sghmc.spare_core``); all cases of one thread count
-   are interleaved in one run and their medians compared. The goal: <= 1.1x Adam in both
-   phases. Besides wall time, the main thread's CPU time is printed: the critical path, what
-   the wall time of the background-thread cases becomes when a core is free for it (on a
-   loaded machine their wall time shows no gain), and the CPU time of all threads.
+   threads, in float32 and (on a CPU with bf16 units) under the fit's bf16 autocast. SGHMC is
+   timed with torch's noise (the readable step, :mod:`rombrl_lite.sghmc`) and with the counter
+   noise (the compiled step, :mod:`rombrl_lite.sghmc_fused`, the paper profile's default); all
+   cases of one thread count and precision are interleaved in one run and their medians
+   compared. The goal: <= 1.1x Adam in both phases. The update alone (``step()`` on the last
+   gradients) is printed beside.
 2. ``forward``: forward throughput of 20 stacked models (SampledModels, one batched forward)
    against one plain dense model (torch.nn.Sequential) on the same total number of rows; also
    in bfloat16 (1 thread).
@@ -27,28 +26,26 @@ import torch
 from torch import nn
 
 from rombrl_lite.bnn import ModelConfig, ProbabilisticMLP
-from rombrl_lite.sghmc import SGHMC
+from rombrl_lite.precision import cpu_has_bf16, fit_autocast
+from rombrl_lite.sghmc_fused import FusedSGHMC
 
 from .common import header, interleaved, threads
 
 IN, OUT, HIDDEN, BATCH, N = 24, 18, (1024, 1024), 100, 10_000
 
 
-def _step_fn(make, background: bool, gen: torch.Generator):
-    """One full training step of a fresh network with optimiser ``make(params)``; SGHMC with its
-    background thread on or off (``prefetch_noise`` is called as in ``BNN.fit``)."""
+def _step_fn(make, dtype: str, gen: torch.Generator):
+    """One full training step of a fresh network with optimiser ``make(params)``, the cost in
+    ``dtype`` as ``BNN.fit`` computes it; and the update alone."""
     cfg = ModelConfig(hidden=HIDDEN, activation="relu")
     x, y = torch.randn(BATCH, IN, generator=gen), torch.randn(BATCH, OUT, generator=gen)
     net = ProbabilisticMLP(1, IN, OUT, HIDDEN, "relu", gen)
     opt = make(net.parameters())
-    opt.background = background
-    prefetch_noise = getattr(opt, "prefetch_noise", None)
 
     def step():
         opt.zero_grad(set_to_none=True)
-        loss = net.cost(x, y, N, cfg).sum()
-        if prefetch_noise is not None:
-            prefetch_noise()
+        with fit_autocast(dtype):
+            loss = net.cost(x, y, N, cfg).sum()
         loss.backward()
         opt.step()
 
@@ -61,48 +58,35 @@ def _step_fn(make, background: bool, gen: torch.Generator):
 def optimiser_steps(thread_counts=(1, 2), rounds: int = 15, inner: int = 5) -> dict[str, str]:
     gen = torch.Generator().manual_seed(0)
 
-    def sghmc(burn_in):
-        return lambda p: SGHMC(p, N, lr=2e-3, mdecay=0.05, scale=5.0, burn_in=burn_in,
-                               generator=gen)
+    def sghmc(burn_in, noise):
+        return lambda p: FusedSGHMC(p, N, lr=2e-3, mdecay=0.05, scale=5.0, burn_in=burn_in,
+                                    generator=gen, noise=noise)
 
     adam = "Adam (torch default, foreach)"
-    makers = {adam: (lambda p: torch.optim.Adam(p, lr=1e-3), False),
-              "SGHMC burn-in": (sghmc(10**9), False),
-              "SGHMC burn-in, background thread": (sghmc(10**9), True),
-              "SGHMC sampling": (sghmc(0), False),
-              "SGHMC sampling, background thread": (sghmc(0), True)}
+    makers = {adam: lambda p: torch.optim.Adam(p, lr=1e-3),
+              "Adam (fused=True)": lambda p: torch.optim.Adam(p, lr=1e-3, fused=True),
+              "SGHMC burn-in, torch noise": sghmc(10**9, "torch"),
+              "SGHMC sampling, torch noise": sghmc(0, "torch"),
+              "SGHMC burn-in, counter (compiled)": sghmc(10**9, "counter"),
+              "SGHMC sampling, counter (compiled)": sghmc(0, "counter")}
     headline = {}
-    numel = sum(p.numel() for p in ProbabilisticMLP(1, IN, OUT, HIDDEN, "relu", gen).parameters())
-    noise = torch.empty(numel)
-    clocks = ("wall", "thread", "process")
-    for n in thread_counts:
-        with threads(n):
-            steps = {name: _step_fn(make, pre, gen) for name, (make, pre) in makers.items()}
-            full = interleaved({k: v[0] for k, v in steps.items()}, rounds, inner, clocks=clocks)
-            # the update alone, on the gradients the last full step left
-            update = interleaved({k: v[1] for k, v in steps.items() if "background" not in k},
-                                 rounds, inner)
-            draw = interleaved({"noise": lambda: noise.normal_(generator=gen)}, rounds, inner)
-        print(f"[sghmc] 2x{HIDDEN[0]} ReLU, batch {BATCH}, in {IN}, out {OUT}, {n} thread(s), "
-              f"median of {rounds} rounds x {inner} steps (interleaved)")
-        print(f"    {'':34s} {'full step: wall ms':>18s} {'ratio':>6s} {'main-thread CPU':>16s} "
-              f"{'ratio':>6s} {'all CPU':>8s} {'update ms':>10s} {'ratio':>6s}")
-        a = full[adam]
-        for name in makers:
-            f = full[name]
-            up = (f"{1e3 * update[name]:10.2f} {update[name] / update[adam]:6.2f}"
-                  if name in update else "")
-            print(f"    {name:34s} {1e3 * f['wall']:18.2f} {f['wall'] / a['wall']:6.2f} "
-                  f"{1e3 * f['thread']:16.2f} {f['thread'] / a['thread']:6.2f} "
-                  f"{1e3 * f['process']:8.2f} {up}")
-        print(f"    the Gaussian draw for all {numel:,} parameters alone: "
-              f"{1e3 * draw['noise']:.2f} ms")
-        for phase in ("burn-in", "sampling"):
-            alone, bg = full[f"SGHMC {phase}"], full[f"SGHMC {phase}, background thread"]
-            headline[f"SGHMC {phase} / Adam, {n} thread(s)"] = (
-                f"{alone['wall'] / a['wall']:.2f} (background thread: "
-                f"{bg['wall'] / a['wall']:.2f} wall, {bg['thread'] / a['thread']:.2f} "
-                f"main-thread CPU)")
+    for dtype in ("float32", *(("bfloat16",) if cpu_has_bf16() else ())):
+        for n in thread_counts:
+            with threads(n):
+                steps = {name: _step_fn(make, dtype, gen) for name, make in makers.items()}
+                full = interleaved({k: v[0] for k, v in steps.items()}, rounds, inner)
+                update = interleaved({k: v[1] for k, v in steps.items()}, rounds, inner)
+            print(f"[sghmc] 2x{HIDDEN[0]} ReLU, batch {BATCH}, in {IN}, out {OUT}, {n} "
+                  f"thread(s), cost in {dtype}, median of {rounds} rounds x {inner} steps")
+            print(f"    {'':36s} {'full step ms':>12s} {'/ Adam':>7s} {'update ms':>10s}")
+            for name in makers:
+                print(f"    {name:36s} {1e3 * full[name]:12.2f} {full[name] / full[adam]:7.2f} "
+                      f"{1e3 * update[name]:10.2f}")
+            for phase in ("burn-in", "sampling"):
+                ratio = full[f"SGHMC {phase}, counter (compiled)"] / full[adam]
+                headline[f"SGHMC {phase} / Adam, {dtype}, {n} thread(s)"] = (
+                    f"{ratio:.2f} (torch noise: "
+                    f"{full[f'SGHMC {phase}, torch noise'] / full[adam]:.2f})")
     return headline
 
 

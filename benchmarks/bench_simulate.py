@@ -135,10 +135,10 @@ def throughput(rounds: int, thread_counts=(1, 2)) -> dict[str, str]:
 
 def outer_iteration(fit_scale: int, inner_run: int, rollout_dtype: str) -> None:
     """One paper-scale Hopper bnn_mlp outer iteration, parts timed (some scaled)."""
-    from rombrl_lite.algorithms import ROLLOUT_DTYPES
     from rombrl_lite.algorithms import ModelBased as build
     from rombrl_lite.config import ExperimentConfig
     from rombrl_lite.loop import Timer
+    from rombrl_lite.precision import torch_dtype
 
     cfg = ExperimentConfig("hopper", "bnn_mlp", "paper", seed=0)
     paper = build(cfg)
@@ -160,9 +160,9 @@ def outer_iteration(fit_scale: int, inner_run: int, rollout_dtype: str) -> None:
     paper.x, paper.y, paper.starts, paper.models = small.x, small.y, small.starts, small.models
     paper.cfg.budget.inner = inner_run
     timer = Timer()
-    paper.optimise_policy(paper.models.to(ROLLOUT_DTYPES[rollout_dtype]), timer)
+    paper.optimise_policy(paper.models.to(torch_dtype(rollout_dtype)), timer)
     search = timer.seconds
-    per_iter_sim = search["sim_s"] / inner_run  # includes one validation per 5 iterations
+    per_iter_sim = (search["sim_s"] + search.get("score_s", 0.0)) / inner_run  # with scoring
     per_iter_trpo = search["trpo_s"] / inner_run
     t0 = time.perf_counter()
     paper.evaluate(paper.policy)

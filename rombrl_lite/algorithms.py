@@ -55,13 +55,12 @@ from .loop import (
 )
 from .models import SampledModels
 from .online import COMPACT, fit_online
+from .precision import torch_dtype
 from .rollout import collect
 from .simulate import model_returns, simulate
 from .trajectories import Trajectories, split_steps
 from .transfer import check_source, source_state
-from .trpo import update
-
-ROLLOUT_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+from .trpo import LinearFeatureBaseline, update
 
 
 class ModelBased(RealEnvMethod):
@@ -88,6 +87,7 @@ class ModelBased(RealEnvMethod):
         self.dynamics: StackedRegressor = kind(in_dim, task.obs_dim, s.dynamics, seed=seed,
                                                progress=progress)
         self.generator = torch.Generator().manual_seed(self.seed_for(SIM))
+        self.baseline = LinearFeatureBaseline.for_run(s.trpo)  # None: one per batch
         # The fixed start states the policy is scored from: real initial states of seeded
         # resets (no steps taken).
         rng = np.random.default_rng(self.seed_for(VAL_STARTS))
@@ -125,8 +125,11 @@ class ModelBased(RealEnvMethod):
         with timer("check"):
             model_metrics = self.check_models(holdout_episodes)
         # 3. the policy search on root-sampled fictitious rollouts of k sampled models
-        dtype = ROLLOUT_DTYPES[self.settings.rollout_dtype]
-        search = self.optimise_policy(self.models.to(dtype), timer)
+        # "float32" keeps the layout its runs were made with; "auto"/"bfloat16" the faster one
+        dtype = torch_dtype(self.settings.rollout_dtype)
+        fast = self.settings.rollout_dtype != "float32"
+        search = self.optimise_policy(self.models.to(dtype), timer,
+                                      batch_models=self.models.to(dtype, out_major=fast))
         # 4. evaluate on the real environment (and count the steps)
         with timer("eval"):
             evaluation = self.evaluate(self.policy)
@@ -178,11 +181,15 @@ class ModelBased(RealEnvMethod):
                 **calibration.calibration_metrics(self.models, holdout_episodes,
                                                   self.task.reward_dims)}
 
-    def optimise_policy(self, models: SampledModels, timer: Timer) -> dict[str, Any]:
+    def optimise_policy(self, models: SampledModels, timer: Timer,
+                        batch_models: SampledModels | None = None) -> dict[str, Any]:
         """Step 3: TRPO on root-sampled simulated batches, scored on the models after every
         ``score_every`` updates (and the last), early stopped, the best scored policy kept
         (docs/method.md §4). As in the original code the policy it starts from is not a
-        candidate (the search always moves) and its std is reset to ``init_std`` first."""
+        candidate (the search always moves) and its std is reset to ``init_std`` first.
+        ``batch_models``: the same models in the layout the TRPO batches run faster in
+        (:meth:`~rombrl_lite.models.SampledModels.to`); default ``models``."""
+        batch_models = models if batch_models is None else batch_models
         s, b = self.settings, self.cfg.budget
         if self.non_increasing >= s.reset_non_increasing:
             self.reset_policy()
@@ -193,15 +200,15 @@ class ModelBased(RealEnvMethod):
                        leave=False):
             with timer("sim"):
                 rows = torch.randint(len(self.starts), (n,), generator=self.generator)
-                sim = simulate(models, self.policy, self.task, self.starts[rows], b.horizon,
+                sim = simulate(batch_models, self.policy, self.task, self.starts[rows], b.horizon,
                                s.root_sampling, generator=self.generator, exploration="policy",
                                balanced=s.balanced, sample_noise=s.sample_noise)
                 outside.append(calibration.out_of_range(models, sim.batch.next_obs[
                     sim.batch.mask]))
             with timer("trpo"):
-                update(self.policy, sim.batch, s.trpo)
+                update(self.policy, sim.batch, s.trpo, self.baseline)
             if it % s.score_every == 0 or it == b.inner:
-                with timer("sim"):
+                with timer("score"):
                     score = self.score_on_models(models)
                 if score > best or best_policy is None:
                     best, best_at = score, it
@@ -244,7 +251,8 @@ class ModelBased(RealEnvMethod):
                          "n_old": self.n_old},
                 "reset_rule": {"best_real": self.best_real, "non_increasing": self.non_increasing,
                                "policy_resets": self.policy_resets},
-                "models": self._models_state()}
+                "models": self._models_state(),
+                **({} if self.baseline is None else {"baseline": self.baseline.state_dict()})}
 
     def _models_state(self) -> dict[str, Any] | None:
         """What the next online fit needs of the last one: the samples (or members); resumed
@@ -260,6 +268,8 @@ class ModelBased(RealEnvMethod):
         self.policy_resets = int(rule["policy_resets"])
         self.policy.load_state_dict(state["policy"])
         self.generator.set_state(state["generator"])
+        if self.baseline is not None:
+            self.baseline.load_state_dict(state["baseline"])
         self.take_data_and_model(state)
 
     def take_data_and_model(self, state: dict[str, Any]) -> None:

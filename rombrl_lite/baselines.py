@@ -32,16 +32,18 @@ from .loop import COLLECT, POLICY, RealEnvMethod, Timer, metrics_row, new_policy
 from .policies import Policy
 from .rollout import collect
 from .trajectories import Trajectories
-from .trpo import TRPOConfig, update
+from .trpo import LinearFeatureBaseline, TRPOConfig, update
 
 
 def trpo_on_real_env(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
-                     min_steps: int, cfg: TRPOConfig, seed: int) -> tuple[Trajectories, dict]:
+                     min_steps: int, cfg: TRPOConfig, seed: int,
+                     baseline: LinearFeatureBaseline | None = None) -> tuple[Trajectories, dict]:
     """One iteration of model-free TRPO: >= ``min_steps`` real steps of whole episodes sampling
     the policy's Gaussian (the stored actions are the raw samples TRPO's ratio needs), then one
-    TRPO step on them. Returns the batch and the update's diagnostics."""
+    TRPO step on them (``baseline``: the run's, see ``TRPOConfig.baseline_fit``). Returns the
+    batch and the update's diagnostics."""
     batch = collect(envs, policy, horizon, min_steps=min_steps, exploration="policy", seed=seed)
-    return batch, update(policy, batch, cfg)
+    return batch, update(policy, batch, cfg, baseline)
 
 
 def evaluate(envs: gym.Env | list[gym.Env], policy: Policy, horizon: int, n_episodes: int,
@@ -108,13 +110,14 @@ class ModelFreeTRPO(RealEnvMethod):
         super().__init__(cfg, settings, progress)
         self.policy = new_policy("mlp", self.task, self.seed_for(POLICY),
                                  **self.settings.policy.kwargs())
+        self.baseline = LinearFeatureBaseline.for_run(self.settings.trpo)
 
     def iterate(self) -> dict[str, Any]:
         timer = Timer()
         with timer("trpo"):
             batch, _ = trpo_on_real_env(self.env, self.policy, self.cfg.budget.horizon,
                                         self.cfg.budget.rollout, self.settings.trpo,
-                                        self.seed_for(COLLECT, self.iteration))
+                                        self.seed_for(COLLECT, self.iteration), self.baseline)
         self.real_steps += batch.n_steps
         self.train_transitions += batch.n_steps
         with timer("eval"):
@@ -126,11 +129,14 @@ class ModelFreeTRPO(RealEnvMethod):
 
     def state_dict(self) -> dict[str, Any]:
         return {**self.counters(),
-                "policy": {k: v.clone() for k, v in self.policy.state_dict().items()}}
+                "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
+                **({} if self.baseline is None else {"baseline": self.baseline.state_dict()})}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)
         self.policy.load_state_dict(state["policy"])
+        if self.baseline is not None:
+            self.baseline.load_state_dict(state["baseline"])
 
 
 class _SB3Actor:

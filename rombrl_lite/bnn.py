@@ -35,8 +35,9 @@ from tqdm.auto import tqdm
 
 from .checks import check_choice, check_int, check_positive, is_int
 from .models import MinMaxScaler, SampledModels, check_activation, mlp_forward
-from .precision import FIT_DTYPES, fit_autocast
-from .sghmc import SGHMC
+from .precision import FIT_DTYPES, fit_autocast, flush_denormals
+from .sghmc import NOISES
+from .sghmc_fused import FusedSGHMC
 
 PRIORS = ("paper", "original_code")
 MINIBATCHES = ("iid", "contiguous")
@@ -91,10 +92,17 @@ class ModelConfig:
     """"iid": rows drawn uniformly with replacement (default). "contiguous": successive chunks of
     the time-ordered data, as the original code does."""
     fit_dtype: str = "float32"
-    """Precision of the training forward and backward passes (Adam and SGHMC): "float32", or
+    """Precision of the training forward and backward passes (Adam and SGHMC): "float32",
     "bfloat16" (bf16 autocast; weights, gradients and optimiser/sampler state stay float32;
-    float32 with a warning on CPUs without native bf16). Not in the paper: a speed option
+    float32 with a warning on CPUs without native bf16) or "auto" (bfloat16 where the CPU has
+    bf16 units, else float32; the paper profile's default). Not in the paper: a speed option
     (rombrl_lite.precision; its effect on the posterior is measured in environment.md)."""
+    flush_denormal: bool = False
+    """Flush denormal floats (below 1.2e-38) to zero during the fit (the CPU's FTZ/DAZ modes).
+    Gradients and optimiser state that decay into that range make every product and update
+    that touches them several times slower on x86 (a paper-size fit measured 5x slower); as
+    zeros they change nothing a float32 sum can see. The paper profile's default; smoke and
+    quick keep it off, as their committed runs were made. Not in the paper."""
 
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)
@@ -133,6 +141,11 @@ class BNNConfig(ModelConfig):
     """Keep one sample every ``thinning`` steps after burn-in. Paper: 200."""
     num_samples: int = 20
     """k, the number of posterior samples kept per fit. Paper: 20."""
+    sghmc_noise: str = "torch"
+    """Where SGHMC's Gaussian noise comes from (rombrl_lite.sghmc): "torch" (torch's generator,
+    the chain of every run made before 2026-12-21; smoke and quick keep it) or "counter" (a
+    counter-based Gaussian, which lets rombrl_lite.sghmc_fused compile the whole step into one
+    loop; the paper profile's default). Both are exact N(0, 1) draws; not in the paper."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -146,11 +159,34 @@ class BNNConfig(ModelConfig):
         check_int("burn_in", self.burn_in, 0)
         check_int("thinning", self.thinning, 1)
         check_int("num_samples", self.num_samples, 1)
+        check_choice("sghmc_noise", self.sghmc_noise, NOISES)
 
 
 # ---------------------------------------------------------------------------------------------
 # network and negative log posterior
 # ---------------------------------------------------------------------------------------------
+class _SumOfSquares(torch.autograd.Function):
+    """[k]: Σ θ² over each member's elements, with the gradient 2θ·g in ONE pass (autograd's
+    own ``(θ*θ).sum`` writes 2θ·g as θ·g + θ·g, three passes over a 1M-element layer; the
+    numbers are the same)."""
+
+    @staticmethod
+    def forward(ctx, p: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(p)
+        flat = p.flatten(1)
+        return (flat * flat).sum(1)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (p,) = ctx.saved_tensors
+        return p * (2.0 * grad).view(-1, *([1] * (p.dim() - 1)))
+
+
+def sum_of_squares(p: torch.Tensor) -> torch.Tensor:
+    """[k]: Σ θ² of each member of a stacked parameter [k, ...] (see :class:`_SumOfSquares`)."""
+    return _SumOfSquares.apply(p)
+
+
 class ProbabilisticMLP(nn.Module):
     """k stacked MLPs with learned noise: weights [k, fan_in, fan_out], biases [k, 1, fan_out],
     log_q [k, out] (ρ = log Q), log_lam [k] (ℓ = log λ). Glorot-uniform weights, zero biases."""
@@ -194,7 +230,7 @@ class ProbabilisticMLP(nn.Module):
         weight_params = [*self.weights, *self.biases]
         if cfg.prior == "original_code":  # the code's name match also catches log Q and log λ
             weight_params += [self.log_q, self.log_lam[:, None]]
-        sq = sum(p.pow(2).flatten(1).sum(1) for p in weight_params)
+        sq = sum(sum_of_squares(p) for p in weight_params)  # [k]: Σθ² per member
         count = sum(p[0].numel() for p in weight_params)
         # −log N(θ; 0, λ) = ½ Σθ²/λ + (P/2) log λ
         weights = 0.5 * sq * torch.exp(-lam) + 0.5 * count * lam
@@ -293,6 +329,10 @@ class StackedRegressor:
 
     def adam(self, cost_fn: Callable[[], torch.Tensor], bar: tqdm) -> None:
         """``adam_steps`` Adam steps on ``cost_fn`` (a fresh Adam state per fit)."""
+        with flush_denormals(self.config.flush_denormal):
+            self._adam(cost_fn, bar)
+
+    def _adam(self, cost_fn: Callable[[], torch.Tensor], bar: tqdm) -> None:
         opt = torch.optim.Adam(self.net.parameters(), lr=self.config.adam_lr)
         for step in range(self.config.adam_steps):
             opt.zero_grad(set_to_none=True)
@@ -371,21 +411,28 @@ class BNN(StackedRegressor):
         steps = cfg.burn_in + cfg.thinning * cfg.num_samples
         bar = self.progress_bar(cfg.adam_steps + steps, "BNN fit")
         self.adam(cost_fn, bar)
-        sampler = SGHMC(self.net.parameters(), num_data, lr=cfg.sghmc_lr, mdecay=cfg.mdecay,
-                        scale=cfg.scale, burn_in=cfg.burn_in, grad_clip=cfg.grad_clip,
-                        generator=self.generator)
+        with flush_denormals(cfg.flush_denormal):
+            samples = self._sample(cost_fn, num_data, steps, bar)
+        bar.close()
+        return self.net.to_sampled(samples, self.x_scaler, self.y_scaler, cfg.residual,
+                                   self.output_clip)
+
+    def _sample(self, cost_fn: Callable[[], torch.Tensor], num_data: int, steps: int, bar: tqdm
+                ) -> list[list[torch.Tensor]]:
+        """SGHMC burn-in, then one snapshot every ``thinning`` steps."""
+        cfg: BNNConfig = self.config
+        sampler = FusedSGHMC(self.net.parameters(), num_data, lr=cfg.sghmc_lr, mdecay=cfg.mdecay,
+                             scale=cfg.scale, burn_in=cfg.burn_in, grad_clip=cfg.grad_clip,
+                             generator=self.generator, noise=cfg.sghmc_noise)
         samples = []
         for t in range(1, steps + 1):
             sampler.zero_grad(set_to_none=True)
             with fit_autocast(cfg.fit_dtype):
                 loss = cost_fn()
-            sampler.prefetch_noise()  # the minibatch is drawn: the noise overlaps backward()
             _check_finite(loss, "SGHMC", t, f"sghmc_lr={cfg.sghmc_lr}")
             loss.backward()
             sampler.step()
             _tick(bar, "burn-in" if sampler.adapting else "sample", loss)
             if t > cfg.burn_in and (t - cfg.burn_in) % cfg.thinning == 0:
                 samples.append(self.net.snapshot())
-        bar.close()
-        return self.net.to_sampled(samples, self.x_scaler, self.y_scaler, cfg.residual,
-                                   self.output_clip)
+        return samples

@@ -52,6 +52,7 @@ from typing import Any
 from .bnn import BNNConfig, ModelConfig
 from .checks import check_choice, check_int, is_int, is_number
 from .ensemble import EnsembleConfig
+from .precision import ROLLOUT_DTYPES
 from .profiles import PROFILES, check_profile
 from .simulate import ROOT_SAMPLING
 from .trpo import TRPOConfig
@@ -92,7 +93,6 @@ MODEL_BASED = tuple(m for m in METHODS if m not in MODEL_FREE)
 # ---------------------------------------------------------------------------------------------
 # the settings tree (the dynamics configs live in bnn.py / ensemble.py, TRPO's in trpo.py)
 # ---------------------------------------------------------------------------------------------
-ROLLOUT_DTYPES = ("float32", "bfloat16")
 POLICY_KINDS = ("mlp", "lstm")
 
 
@@ -187,9 +187,13 @@ class ModelBasedSettings:
     sample_noise: bool = False
     """Add the models' learned noise N(0, Q) in simulation. Paper code: no."""
     rollout_dtype: str = "float32"
-    """Weights of the models in simulation and policy scoring: "float32" or "bfloat16" (~2.9x
-    faster fictitious rollouts of 20 2x1024 models on one CPU thread, at bf16's ~3 significant
-    digits in Δ; fitting stays float32). Not in the paper (a speed option)."""
+    """Weights of the models in simulation and policy scoring: "float32", "bfloat16" (faster
+    rollouts and scoring of 20 2x1024 models on a CPU with bf16 units, at bf16's ~3
+    significant digits in Δ) or "auto" (bfloat16 where the CPU has bf16 units; the paper
+    profile's default). "auto" and "bfloat16" also store the TRPO batches' weights in the
+    layout their few rows per model run fastest in (SampledModels.to, out_major); "float32"
+    keeps the layout of the runs made before 2026-12-21. rombrl_lite.precision. Not in the
+    paper (a speed option)."""
     noise_scale: float = 3.0
     """Real-env exploration σ = noise_scale·U(0, 1) around the policy mean, redrawn every step.
     Code: 3."""
@@ -322,11 +326,16 @@ MODEL_FREE_FACTOR = {"smoke": 1, "quick": 10, "paper": 50}
 #: keeps its paper network at quick); everything else follows the paper. ``quick``: 2x256
 #: networks (a training step ~9x faster than 2x1024, 20 samples' rollouts ~10x), a third of the
 #: paper's Adam and burn-in steps and thinning 50 (the same k = 20 samples). ``smoke``: CI only.
+#: ``paper`` runs at the machine's speed: the counter-noise SGHMC (one compiled loop per step),
+#: bf16 products where the CPU has bf16 units (rombrl_lite.precision) and denormals flushed to
+#: zero in the fit; smoke and quick keep torch's generator, float32 and denormals, the settings
+#: their committed results were made with.
 PROFILE_SETTINGS: dict[str, dict[str, Any]] = {
     "smoke": dict(hidden=(32, 32), adam_steps=100, burn_in=100, thinning=10, num_samples=4,
                   members=2, scoring_starts=2),
     "quick": dict(hidden=(256, 256), adam_steps=1000, burn_in=1000, thinning=50),
-    "paper": dict(),
+    "paper": dict(sghmc_noise="counter", fit_dtype="auto", rollout_dtype="auto",
+                  flush_denormal=True),
 }
 
 
@@ -634,7 +643,7 @@ def _defaults(cfg: ExperimentConfig) -> dict[str, Any]:
             del profile["hidden"]  # the paper's 2x100 is already small
         flat |= profile
         if spec.dynamics == "ensemble":
-            for key in ("scale", "sghmc_lr", "burn_in", "thinning", "num_samples"):
+            for key in ("scale", "sghmc_lr", "burn_in", "thinning", "num_samples", "sghmc_noise"):
                 flat.pop(key, None)
         else:
             flat.pop("members", None)

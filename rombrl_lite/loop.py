@@ -62,7 +62,7 @@ COLUMNS = (
     "train_return_mean", "model_nll", "model_mse", "ev1_mean", "ev1_reward", "ev1_min",
     "err_h1", "err_h10", "err_h30", "spread_ratio_h1", "spread_ratio_h10", "spread_ratio_h30",
     "sim_out_of_range", "policy_iters", "best_model_return", "policy_resets",
-    "collect_s", "fit_s", "check_s", "sim_s", "trpo_s", "eval_s",
+    "collect_s", "fit_s", "check_s", "sim_s", "score_s", "trpo_s", "eval_s",
 )
 
 

@@ -195,10 +195,21 @@ class SampledModels:
         return self.weights[0].dtype
 
     # ---- conversions -------------------------------------------------------------------------
-    def to(self, dtype: torch.dtype) -> SampledModels:
+    def to(self, dtype: torch.dtype, out_major: bool = False) -> SampledModels:
         """A copy whose network weights are in ``dtype`` (e.g. torch.bfloat16 for faster
-        rollouts); scaling, the residual and the returned predictions stay in float32."""
-        return SampledModels([w.to(dtype) for w in self.weights],
+        rollouts); scaling, the residual and the returned predictions stay in float32.
+
+        ``out_major``: each weight [k, in, out] is stored as the transposed view of a
+        contiguous [k, out, in] tensor. The weights are the same, and the products are up to
+        rounding (the CPU's kernel may sum in another order), but the stacked product of a few
+        rows per model (the TRPO batch: ~8) reads the weights 1.3-1.7x faster in that layout
+        on CPU (``python -m benchmarks --only iteration``); with hundreds of rows per model
+        (the policy scoring) it is no faster."""
+        def convert(w: torch.Tensor) -> torch.Tensor:
+            w = w.to(dtype)
+            return w.transpose(1, 2).contiguous().transpose(1, 2) if out_major else w
+
+        return SampledModels([convert(w) for w in self.weights],
                              [b.to(dtype) for b in self.biases], self.log_q, self.activation,
                              self.x_scaler, self.y_scaler, self.residual, self.output_clip)
 

@@ -26,6 +26,7 @@ from .policies import Policy, gaussian_log_prob, masked_mean, mean_entropy, mean
 from .trajectories import Trajectories
 
 FVP_MODES = ("exact", "finite_difference")
+BASELINE_FITS = ("this_batch", "previous_batch")
 
 
 @dataclass
@@ -52,6 +53,11 @@ class TRPOConfig:
     """Shift and scale the advantages to mean 0, std 1 over valid steps. Paper: yes."""
     baseline_ridge: float = 1e-5
     """Ridge coefficient of the linear feature baseline's least squares. Paper 1e-5."""
+    baseline_fit: str = "this_batch"
+    """Which fit of the linear baseline V scores a batch: "this_batch" (fitted on the batch it
+    scores; our default until quick is re-run with the original's rules) or "previous_batch"
+    (the original code's rllab order: one baseline for the whole run, predicting with the fit
+    of the previous batch, V = 0 before the first, then refitted on this batch)."""
     fvp: str = "exact"
     """Fisher-vector product: "exact" (double backprop of the mean KL) or "finite_difference"
     (gradient differences, rllab's FiniteDifferenceHvp, which the original code used for the
@@ -74,6 +80,7 @@ class TRPOConfig:
             if not ok:
                 raise ValueError(f"TRPOConfig: bad {name}={getattr(self, name)!r}")
         check_choice("fvp", self.fvp, FVP_MODES, where="TRPOConfig: ")
+        check_choice("baseline_fit", self.baseline_fit, BASELINE_FITS, where="TRPOConfig: ")
 
 
 # ----------------------------------------------------------------------------- advantages
@@ -141,6 +148,18 @@ class LinearFeatureBaseline:
                 break
             ridge *= 10
         self.coeffs = torch.nan_to_num(w, nan=0.0).to(obs.dtype)
+
+    @classmethod
+    def for_run(cls, cfg: TRPOConfig) -> LinearFeatureBaseline | None:
+        """The run's one baseline when ``cfg.baseline_fit`` is "previous_batch", else None (a
+        fresh one per batch, :func:`advantages`)."""
+        return cls(cfg.baseline_ridge) if cfg.baseline_fit == "previous_batch" else None
+
+    def state_dict(self) -> dict:
+        return {"coeffs": None if self.coeffs is None else self.coeffs.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.coeffs = None if state["coeffs"] is None else state["coeffs"].clone()
 
     def predict(self, obs: Tensor, mask: Tensor) -> Tensor:
         """V(s_t) on valid steps (0 on padding; 0 everywhere before the first fit)."""

@@ -11,12 +11,12 @@ from rombrl_lite.config import METHODS, MODEL_FREE, ExperimentConfig, resolve
 from rombrl_lite.experiment import make_algorithm as build
 
 TASK = "half_cheetah"  # T = 100, never terminates: the real-step count is a known answer
-TIMES = ("collect_s", "fit_s", "check_s", "sim_s", "trpo_s", "eval_s")
+TIMES = ("collect_s", "fit_s", "check_s", "sim_s", "score_s", "trpo_s", "eval_s")
 _ALL = ("train_transitions", "real_steps", "eval_return_mean", "eval_return_std",
         "train_return_mean", "policy_iters", "trpo_s", "eval_s")
 _MODEL = ("model_nll", "model_mse", "best_model_return", "collect_s", "fit_s", "check_s",
-          "sim_s", "ev1_mean", "ev1_reward", "err_h1", "err_h10", "err_h30", "spread_ratio_h1",
-          "spread_ratio_h10", "sim_out_of_range", "policy_resets")
+          "sim_s", "score_s", "ev1_mean", "ev1_reward", "err_h1", "err_h10", "err_h30",
+          "spread_ratio_h1", "spread_ratio_h10", "sim_out_of_range", "policy_resets")
 #: The columns each method must fill with finite numbers (the others are NaN: no model).
 FINITE = {m: _ALL + (() if m in MODEL_FREE else _MODEL) for m in METHODS}
 
@@ -72,6 +72,29 @@ def test_method_runs_counts_steps_is_deterministic_and_resumes(method):
     resumed = build(cfg(method))
     resumed.load_state_dict(state)
     assert_same(results(resumed.iterate()), results(rows[1]))
+
+
+@pytest.mark.parametrize("method", ["bnn_mlp", "trpo"])
+def test_the_original_baseline_order_carries_over_iterations_and_resumes(method):
+    """baseline_fit=previous_batch: one baseline for the run, in the checkpoint; a resumed run
+    scores its next batch with the same fit, so its row is the uninterrupted run's."""
+    options = {"baseline_fit": "previous_batch"}
+    algo = build(cfg(method, options=options))
+    first = algo.iterate()
+    assert algo.baseline is not None and algo.baseline.coeffs is not None
+    state = round_trip(algo.state_dict())
+    second = algo.iterate()
+    resumed = build(cfg(method, options=options))
+    resumed.load_state_dict(state)
+    assert torch.equal(resumed.baseline.coeffs, state["baseline"]["coeffs"])
+    assert_same(results(resumed.iterate()), results(second))
+    today = build(cfg(method))
+    assert today.baseline is None and "baseline" not in today.state_dict()
+    today.iterate()  # the same data; V fitted on the batch instead of V = 0: another policy
+    ours, theirs = today.policy.state_dict(), build(cfg(method, options=options))
+    theirs.iterate()
+    assert any(not torch.equal(v, theirs.policy.state_dict()[k]) for k, v in ours.items())
+    assert math.isfinite(first["eval_return_mean"])
 
 
 def test_unknown_and_misplaced_options_raise_before_work():

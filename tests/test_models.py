@@ -125,3 +125,21 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="unknown activation 'gelu'"):
         SampledModels(models.weights, models.biases, models.log_q, "gelu",
                       models.x_scaler, models.y_scaler, True)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_out_major_layout_changes_the_memory_not_the_numbers(dtype):
+    """``to(dtype, out_major=True)``: the same weights stored [k, out, in]; every prediction
+    (a few rows per model, as a TRPO batch, and many, as the scoring) is the same up to the
+    rounding of a product summed in another order."""
+    models = _models(hidden=(300, 257))
+    plain, fast = models.to(dtype), models.to(dtype, out_major=True)
+    for w, f in zip(plain.weights, fast.weights, strict=True):
+        assert torch.equal(w, f) and f.transpose(1, 2).is_contiguous()
+    g = torch.Generator().manual_seed(1)
+    for rows in (9, 400):
+        x = torch.randn(rows, 5, generator=g)
+        index = torch.randint(len(models), (rows,), generator=g)
+        tol = dict(rtol=1e-2, atol=1e-2) if dtype == torch.bfloat16 else dict(rtol=1e-5, atol=1e-5)
+        assert torch.allclose(plain.predict(x, index), fast.predict(x, index), **tol)
+        assert torch.allclose(plain.predict_all(x), fast.predict_all(x), **tol)

@@ -51,7 +51,7 @@ def test_without_native_bf16_the_fit_is_float32_with_one_warning(monkeypatch):
     precision._warn_float32.cache_clear()
     x, y = _data(60)
     cfg = dict(adam_steps=5, burn_in=3, thinning=2, num_samples=2)
-    with pytest.warns(UserWarning, match="fitted in float32") as caught:
+    with pytest.warns(UserWarning, match="float32 is used") as caught:
         fallback = BNN(3, 2, _cfg(fit_dtype="bfloat16", **cfg), seed=3).fit(x, y)
         BNN(3, 2, _cfg(fit_dtype="bfloat16", **cfg), seed=3).fit(x, y)
     assert len([w for w in caught if "float32" in str(w.message)]) == 1
@@ -60,3 +60,43 @@ def test_without_native_bf16_the_fit_is_float32_with_one_warning(monkeypatch):
         reference = BNN(3, 2, _cfg(**cfg), seed=3).fit(x, y)
     for a, b in zip(fallback.weights, reference.weights, strict=True):
         assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("has_bf16", [True, False])
+def test_auto_is_bf16_exactly_where_the_cpu_has_bf16_units(monkeypatch, has_bf16):
+    monkeypatch.setattr(precision, "cpu_has_bf16", lambda: has_bf16)
+    precision._warn_float32.cache_clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "auto" falls back silently: it asked for nothing
+        assert precision.effective("auto") == ("bfloat16" if has_bf16 else "float32")
+        assert precision.torch_dtype("auto") == (torch.bfloat16 if has_bf16 else torch.float32)
+        assert precision.effective("float32") == "float32"
+        on = isinstance(precision.fit_autocast("auto"), torch.autocast)
+    assert on is has_bf16
+    if not has_bf16:
+        with pytest.warns(UserWarning, match="rollout_dtype='bfloat16'"):
+            assert precision.torch_dtype("bfloat16") == torch.float32
+
+
+def test_the_paper_profile_takes_the_fast_defaults_and_quick_keeps_its_own():
+    from rombrl_lite.config import ExperimentConfig, resolve
+
+    paper = resolve(ExperimentConfig("hopper", "online_bnn_mlp", "paper"))
+    quick = resolve(ExperimentConfig("hopper", "online_bnn_mlp", "quick"))
+    assert (paper.dynamics.sghmc_noise, paper.dynamics.fit_dtype, paper.rollout_dtype) == (
+        "counter", "auto", "auto")
+    assert (quick.dynamics.sghmc_noise, quick.dynamics.fit_dtype, quick.rollout_dtype) == (
+        "torch", "float32", "float32")
+    assert paper.dynamics.flush_denormal and not quick.dynamics.flush_denormal
+    ensemble = resolve(ExperimentConfig("hopper", "me_trpo", "paper"))
+    assert ensemble.dynamics.fit_dtype == "auto" and not hasattr(ensemble.dynamics, "sghmc_noise")
+
+
+def test_flush_denormals_zeroes_denormals_inside_the_block_only():
+    tiny = torch.tensor([1e-30], dtype=torch.float32)
+    assert float(tiny * 1e-10) > 0  # a denormal (~1e-40) by default
+    with precision.flush_denormals(True):
+        assert float(tiny * 1e-10) == 0.0
+    assert float(tiny * 1e-10) > 0
+    with precision.flush_denormals(False):
+        assert float(tiny * 1e-10) > 0

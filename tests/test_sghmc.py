@@ -21,13 +21,14 @@ def _linear_regression(n=40, d=2, noise=0.5, seed=0):
     return x, y, noise, mean, cov
 
 
-def _run_chains(scale, chains=500, steps=2500, burn_in=500, keep_from=800, lr=0.05, seed=1):
+def _run_chains(scale, chains=500, steps=2500, burn_in=500, keep_from=800, lr=0.05, seed=1,
+                xi="torch"):
     """Independent chains as rows of one parameter: U = Σ_chains U_c, so they do not interact."""
     x, y, noise, mean, cov = _linear_regression()
     n = x.shape[0]
     w = torch.zeros(chains, 2, requires_grad=True)
     opt = SGHMC([w], num_data=n, mdecay=0.05, lr=lr, scale=scale, burn_in=burn_in,
-                generator=torch.Generator().manual_seed(seed))
+                generator=torch.Generator().manual_seed(seed), noise=xi)
     kept = []
     for t in range(steps):
         opt.zero_grad()
@@ -39,13 +40,14 @@ def _run_chains(scale, chains=500, steps=2500, burn_in=500, keep_from=800, lr=0.
     return torch.cat(kept), mean, cov
 
 
+@pytest.mark.parametrize("noise", ["torch", "counter"])
 @pytest.mark.parametrize("scale", [1.0, 3.0])
-def test_matches_analytic_blr_posterior(scale):
-    """Samples of exp(−scale·U) have the analytic mean and covariance/scale.
+def test_matches_analytic_blr_posterior(scale, noise):
+    """Samples of exp(−scale·U) have the analytic mean and covariance/scale, with either noise.
 
     Tolerance: mean within 0.1 posterior std; covariance entries within 12 % of the largest
     variance (Monte Carlo error with 500 chains x 170 kept draws is ~3 %, discretisation ~3 %)."""
-    samples, mean, cov = _run_chains(scale)
+    samples, mean, cov = _run_chains(scale, xi=noise)
     target_cov = cov / scale
     std = target_cov.diag().sqrt()
     assert torch.all((samples.mean(0) - mean).abs() < 0.1 * std), (samples.mean(0), mean)
@@ -104,11 +106,12 @@ def test_preconditioner_frozen_after_burn_in():
     assert not torch.equal(opt.state[p]["m_inv"], history[19])
 
 
-def test_same_seed_same_chain_and_different_seed_differs():
+@pytest.mark.parametrize("noise", ["torch", "counter"])
+def test_same_seed_same_chain_and_different_seed_differs(noise):
     def chain(seed):
         p = torch.ones(20, requires_grad=True)
         opt = SGHMC([p], num_data=5, mdecay=0.05, lr=0.05, burn_in=10,
-                    generator=torch.Generator().manual_seed(seed))
+                    generator=torch.Generator().manual_seed(seed), noise=noise)
         for _ in range(30):
             opt.zero_grad()
             (p.pow(2).sum() / 5).backward()
