@@ -69,6 +69,7 @@ from gymnasium.wrappers import RescaleAction, TransformObservation
 
 from rombrl_lite import set_threads
 from rombrl_lite.baselines import train_trpo
+from rombrl_lite.config import added_since, diff_dicts
 from rombrl_lite.experiment import write_config
 from rombrl_lite.plotting import mean_std_curve, save_figure
 from rombrl_lite.policies import GaussianLSTMPolicy, GaussianMLPPolicy, gaussian_log_prob, mean_kl
@@ -351,9 +352,11 @@ def trained(task: str, kind: str, seed: int) -> list[dict]:
     config = {"task": task, "policy": kind, "seed": seed, **budget,
               "trpo": vars(TRPOConfig())}
     done = folder / "DONE"
-    if done.exists():  # the same settings (its provenance aside: which code, CPU, libraries)
+    if done.exists():  # the same settings (its provenance aside: which code, CPU, libraries;
+        # a TRPO setting added since the run, at the default it then had, is the same too)
         stored = json.loads((folder / "config.json").read_text())
-        if {k: v for k, v in stored.items() if k != "provenance"} == config:
+        stored = {k: v for k, v in stored.items() if k != "provenance"}
+        if not [d for d in diff_dicts(stored, config) if not added_since(*d[1:], d[0])]:
             return read_metrics(folder / "metrics.csv")
     folder.mkdir(parents=True, exist_ok=True)
     env_fn = TASKS[task]
