@@ -513,6 +513,7 @@ except ImportError:
 
 # %%
 from rombrl_lite.algorithms import transitions
+from rombrl_lite.config import BEFORE_ORIGINAL_RULES
 from rombrl_lite.envs import get_task, make_env
 from rombrl_lite.loop import new_policy
 from rombrl_lite.results import atomic_write_text
@@ -525,10 +526,17 @@ collapse = by_profile(profile,
                       paper=dict(hidden=(1024, 1024), schedule=(3000, 3000, 200), iterations=6))
 
 
+# The cached quick runs were made with zero biases, λ starting at 1 and torch's policy
+# initialisation; quick keeps them, as the quick profile of every run does
+# (rombrl_lite.config.BEFORE_ORIGINAL_RULES); smoke and paper start as the original code does.
+kept = BEFORE_ORIGINAL_RULES if profile == "quick" else {}
+start = {k: v for k, v in kept.items() if k in ("bias_init", "lambda_init")}
+
+
 def hopper_batches(n: int):
     """n iterations of exploration data: (train x, y), (held-out x, y)."""
     env, task = make_env("hopper"), get_task("hopper")
-    policy = new_policy("mlp", task, seed)
+    policy = new_policy("mlp", task, seed, init=kept.get("policy_init", "xavier"))
     out = []
     for it in range(n):
         batch = collect(env, policy, task.horizon, min_steps=3000, exploration="paper",
@@ -542,7 +550,7 @@ def hopper_batches(n: int):
 def collapse_run(prior: str, batches) -> list[dict]:
     adam, burn, thin = collapse["schedule"]
     bnn = BNN(14, 11, BNNConfig(hidden=collapse["hidden"], prior=prior, adam_steps=adam,
-                                burn_in=burn, thinning=thin, sghmc_lr=1e-3), seed=seed)
+                                burn_in=burn, thinning=thin, sghmc_lr=1e-3, **start), seed=seed)
     rows, xs, ys = [], [], []
     for it, ((x, y), (hx, hy)) in enumerate(batches):
         xs, ys = xs + [x], ys + [y]

@@ -69,7 +69,7 @@ from gymnasium.wrappers import RescaleAction, TransformObservation
 
 from rombrl_lite import set_threads
 from rombrl_lite.baselines import train_trpo
-from rombrl_lite.config import added_since, diff_dicts
+from rombrl_lite.config import BEFORE_ORIGINAL_RULES, added_since, diff_dicts
 from rombrl_lite.experiment import write_config
 from rombrl_lite.plotting import mean_std_curve, save_figure
 from rombrl_lite.policies import GaussianLSTMPolicy, GaussianMLPPolicy, gaussian_log_prob, mean_kl
@@ -346,11 +346,19 @@ def run_dir(task: str, kind: str, seed: int) -> Path:
     return Path(results_dir) / f"03_recurrent_trpo-{profile}" / task / kind / f"seed{seed}"
 
 
+# The committed quick runs were made with torch's policy initialisation and the baseline fitted
+# on the batch it scores; quick keeps both, as the quick profile of every run does
+# (rombrl_lite.config.BEFORE_ORIGINAL_RULES); smoke and paper use the original code's rules.
+kept = BEFORE_ORIGINAL_RULES if profile == "quick" else {}
+run_trpo = TRPOConfig(**{k: v for k, v in kept.items() if k == "baseline_fit"})
+policy_init = kept.get("policy_init", "xavier")
+
+
 def trained(task: str, kind: str, seed: int) -> list[dict]:
     """The metrics of one run, trained now or read back from its finished folder."""
     folder = run_dir(task, kind, seed)
-    config = {"task": task, "policy": kind, "seed": seed, **budget,
-              "trpo": vars(TRPOConfig())}
+    config = {"task": task, "policy": kind, "seed": seed, **budget, "policy_init": policy_init,
+              "trpo": vars(run_trpo)}
     done = folder / "DONE"
     if done.exists():  # the same settings (its provenance aside: which code, CPU, libraries;
         # a TRPO setting added since the run, at the default it then had, is the same too)
@@ -362,8 +370,9 @@ def trained(task: str, kind: str, seed: int) -> list[dict]:
     env_fn = TASKS[task]
     obs_dim = env_fn().observation_space.shape[0]
     torch.manual_seed(seed)
-    policy = (GaussianMLPPolicy if kind == "mlp" else GaussianLSTMPolicy)(obs_dim, 1)
-    rows = train_trpo(env_fn, policy, seed=seed, progress=False, **budget)
+    policy = (GaussianMLPPolicy if kind == "mlp" else GaussianLSTMPolicy)(obs_dim, 1,
+                                                                         init=policy_init)
+    rows = train_trpo(env_fn, policy, cfg=run_trpo, seed=seed, progress=False, **budget)
     write_config(folder, config)  # with its provenance (and the diff of a dirty tree)
     write_metrics(folder / "metrics.csv", rows)
     atomic_write_text(done, "")

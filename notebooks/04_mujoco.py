@@ -536,10 +536,11 @@ VARIANTS = {"quick defaults": {}, "scale 1": {"scale": 1.0}, "scale 0.2": {"scal
 def spread_experiment() -> list[dict]:
     env, task = make_env("hopper"), get_task("hopper")
     n_train = by_profile(profile, smoke=200, quick=8000, paper=8000)
-    batch = collect(env, new_policy("mlp", task, 0), 100, min_steps=n_train + 1000,
-                    exploration="paper", seed=7)
+    settings = resolve(ExperimentConfig("hopper", "online_bnn_mlp", profile))
+    batch = collect(env, new_policy("mlp", task, 0, init=settings.policy.policy_init), 100,
+                    min_steps=n_train + 1000, exploration="paper", seed=7)
     train, held = split_steps(batch, n_train, 1000)
-    base = resolve(ExperimentConfig("hopper", "online_bnn_mlp", profile)).dynamics
+    base = settings.dynamics
     rows = []
     for name, change in VARIANTS.items():
         models = BNN(14, 11, type(base)(**{**base.__dict__, **change}), seed=0).fit(

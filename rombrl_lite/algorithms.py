@@ -57,7 +57,7 @@ from .models import SampledModels
 from .online import COMPACT, fit_online
 from .precision import torch_dtype
 from .rollout import collect
-from .simulate import model_returns, simulate
+from .simulate import model_returns, simulate_steps
 from .trajectories import Trajectories, split_steps
 from .transfer import check_source, source_state
 from .trpo import LinearFeatureBaseline, update
@@ -193,18 +193,22 @@ class ModelBased(RealEnvMethod):
         s, b = self.settings, self.cfg.budget
         if self.non_increasing >= s.reset_non_increasing:
             self.reset_policy()
-        n = max(b.samples * self.cfg.samples_multiplier // b.horizon, 1)
+        steps = b.samples * self.cfg.samples_multiplier
         self.policy.reset_std()
-        best, best_at, best_policy, it, outside = -math.inf, 0, None, 0, []
+        best, best_at, best_policy, it = -math.inf, 0, None, 0
+        outside, per_dim, ended, episodes = [], [], [], []
         for it in tqdm(range(1, b.inner + 1), disable=not self.progress, desc="policy",
                        leave=False):
             with timer("sim"):
-                rows = torch.randint(len(self.starts), (n,), generator=self.generator)
-                sim = simulate(batch_models, self.policy, self.task, self.starts[rows], b.horizon,
-                               s.root_sampling, generator=self.generator, exploration="policy",
-                               balanced=s.balanced, sample_noise=s.sample_noise)
-                outside.append(calibration.out_of_range(models, sim.batch.next_obs[
-                    sim.batch.mask]))
+                sim = simulate_steps(batch_models, self.policy, self.task, self.starts,
+                                     b.horizon, steps, s.sim_refill, s.root_sampling,
+                                     generator=self.generator, balanced=s.balanced,
+                                     sample_noise=s.sample_noise)
+                states = sim.batch.next_obs[sim.batch.mask]
+                outside.append(calibration.out_of_range(models, states))
+                per_dim.append(calibration.out_of_range_per_dim(models, states))
+                ended.append(float(sim.ended.float().mean()))
+                episodes.append(sim.batch.n_episodes)
             with timer("trpo"):
                 update(self.policy, sim.batch, s.trpo, self.baseline)
             if it % s.score_every == 0 or it == b.inner:
@@ -216,14 +220,19 @@ class ModelBased(RealEnvMethod):
                 elif it - best_at > s.patience and score < best - s.patience_tolerance:
                     break
         self.policy.load_state_dict(best_policy)
+        dims = np.mean(per_dim, 0)
         return {"policy_iters": it, "best_model_return": best,
-                "sim_out_of_range": float(np.mean(outside))}
+                "sim_out_of_range": float(np.mean(outside)), "sim_done_frac": float(np.mean(ended)),
+                "sim_episodes": float(np.mean(episodes)),
+                **{f"sim_oor_d{i}": float(v) for i, v in enumerate(dims)}}
 
     def score_on_models(self, models: SampledModels) -> float:
         """Mean model return of the deterministic policy over all k models and the fixed start
-        states (the original code's policy validation)."""
+        states, over all T steps (the original code's policy validation; with
+        ``scoring_stops_at_done`` a trajectory ends at the task's done rule)."""
         return float(model_returns(models, self.policy, self.task, self.scoring_starts,
-                                   self.cfg.budget.horizon).nanmean())
+                                   self.cfg.budget.horizon,
+                                   self.settings.scoring_stops_at_done).nanmean())
 
     def track_real_return(self, real_return: float) -> None:
         """Step 4's bookkeeping for the re-initialisation rule: a new best real return resets

@@ -41,6 +41,7 @@ from .sghmc_fused import FusedSGHMC
 
 PRIORS = ("paper", "original_code")
 MINIBATCHES = ("iid", "contiguous")
+BIAS_INITS = ("glorot", "zero")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -74,6 +75,14 @@ class ModelConfig:
     thousand data points, pulls λ down to the mean squared weight, which shrinks the weights,
     which pulls λ further, until the model calls every change noise and predicts s' ≈ s
     (docs/method.md §3; notebook 04 shows it)."""
+    bias_init: str = "glorot"
+    """Initial biases: "glorot" (the original code's: TF's Glorot initialiser on a bias of width
+    m, U(±√(3/m)): ±0.054 for 1024 units) or "zero" (this package before 2026-12-21). The
+    weights are Glorot uniform either way."""
+    lambda_init: float = 5.0
+    """Initial prior variance λ of the weights (the chain starts at log λ = log of this). The
+    original code's BNN starts at the rate of λ's prior (5); its ensemble draws it from
+    Gamma(1, scale 5), mean 5. 1.0: this package before 2026-12-21."""
     a1: float = 1.0
     """Shape of the Gamma prior on each noise precision Q_d⁻¹. Paper: 1."""
     b1: float = 1.0
@@ -111,8 +120,9 @@ class ModelConfig:
         check_activation(self.activation)
         check_choice("prior", self.prior, PRIORS)
         check_choice("minibatch", self.minibatch, MINIBATCHES)
+        check_choice("bias_init", self.bias_init, BIAS_INITS)
         check_choice("fit_dtype", self.fit_dtype, FIT_DTYPES)
-        for name in ("scaler_range", "a1", "b1", "a2", "b2", "adam_lr"):
+        for name in ("scaler_range", "a1", "b1", "a2", "b2", "adam_lr", "lambda_init"):
             check_positive(name, getattr(self, name))
         if self.output_clip is not None:
             check_positive("output_clip", self.output_clip)
@@ -189,22 +199,29 @@ def sum_of_squares(p: torch.Tensor) -> torch.Tensor:
 
 class ProbabilisticMLP(nn.Module):
     """k stacked MLPs with learned noise: weights [k, fan_in, fan_out], biases [k, 1, fan_out],
-    log_q [k, out] (ρ = log Q), log_lam [k] (ℓ = log λ). Glorot-uniform weights, zero biases."""
+    log_q [k, out] (ρ = log Q), log_lam [k] (ℓ = log λ). Glorot-uniform weights; biases as
+    ``bias_init`` says (ModelConfig); log Q = 0, log λ = log ``lambda_init``."""
 
     def __init__(self, members: int, in_dim: int, out_dim: int, hidden: tuple[int, ...],
-                 activation: str, generator: torch.Generator) -> None:
+                 activation: str, generator: torch.Generator, bias_init: str = "glorot",
+                 lambda_init: float = 5.0) -> None:
         super().__init__()
         sizes = [in_dim, *hidden, out_dim]
         self.activation = check_activation(activation)
+        check_choice("bias_init", bias_init, BIAS_INITS)
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
             bound = math.sqrt(6.0 / (fan_in + fan_out))  # Glorot uniform
             w = (torch.rand(members, fan_in, fan_out, generator=generator) * 2 - 1) * bound
             self.weights.append(nn.Parameter(w))
-            self.biases.append(nn.Parameter(torch.zeros(members, 1, fan_out)))
+            b = torch.zeros(members, 1, fan_out)
+            if bias_init == "glorot":  # TF's Glorot on a 1-D bias: fan_in = fan_out = m
+                b = (torch.rand(members, 1, fan_out, generator=generator) * 2 - 1) * \
+                    math.sqrt(3.0 / fan_out)
+            self.biases.append(nn.Parameter(b))
         self.log_q = nn.Parameter(torch.zeros(members, out_dim))
-        self.log_lam = nn.Parameter(torch.zeros(members))
+        self.log_lam = nn.Parameter(torch.full((members,), math.log(lambda_init)))
 
     @property
     def members(self) -> int:
@@ -280,7 +297,7 @@ class StackedRegressor:
         self.in_dim, self.out_dim, self.config, self.progress = in_dim, out_dim, config, progress
         self.generator = torch.Generator().manual_seed(seed)
         self.net = ProbabilisticMLP(members, in_dim, out_dim, config.hidden, config.activation,
-                                    self.generator)
+                                    self.generator, config.bias_init, config.lambda_init)
         self.x_scaler = MinMaxScaler(in_dim, config.scaler_range)
         self.y_scaler = MinMaxScaler(out_dim, config.scaler_range)
         self._cursor = torch.zeros(members, dtype=torch.long)

@@ -114,3 +114,15 @@ def out_of_range(models: SampledModels, states: torch.Tensor, scaled: float = 20
     low, high = models.state_bounds(scaled)
     outside = (states < low) | (states > high)
     return float(outside.any(-1).float().mean())
+
+
+@torch.no_grad()
+def out_of_range_per_dim(models: SampledModels, states: torch.Tensor, scaled: float = 20.0
+                         ) -> torch.Tensor:
+    """[obs]: per state coordinate, the fraction of ``states`` [n, obs] outside the range of
+    :func:`out_of_range` (which coordinate the policy search leaves the data in); NaN when
+    there are no states."""
+    if states.numel() == 0:
+        return torch.full((states.shape[-1],), math.nan)
+    low, high = models.state_bounds(scaled)
+    return ((states < low) | (states > high)).float().mean(0)

@@ -52,6 +52,7 @@ from typing import Any
 from .bnn import BNNConfig, ModelConfig
 from .checks import check_choice, check_int, is_int, is_number
 from .ensemble import EnsembleConfig
+from .policies import POLICY_INITS
 from .precision import ROLLOUT_DTYPES
 from .profiles import PROFILES, check_profile
 from .simulate import ROOT_SAMPLING
@@ -114,6 +115,11 @@ class PolicyConfig:
     init_std: float = 1.0
     """Initial action std (state-independent, learned); model-based methods reset it to this at
     every outer iteration, as the original code does. Paper: 1."""
+    policy_init: str = "xavier"
+    """Initial weights: "xavier" (the original code's rllab initialisers: Glorot-uniform
+    weights and zero biases; the LSTM's recurrent weights orthogonal with gain 1.1 and a
+    forget-gate bias of 1) or "torch" (PyTorch's default nn.Linear / nn.LSTM initialisation,
+    this package before 2026-12-21). Re-initialisation draws them again."""
 
     def __post_init__(self) -> None:
         self.mlp_hidden = tuple(self.mlp_hidden)
@@ -123,11 +129,12 @@ class PolicyConfig:
         check_int("lstm_units", self.lstm_units)
         if not (is_number(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
             raise ValueError(f"init_std must be a finite number > 0, got {self.init_std!r}")
+        check_choice("policy_init", self.policy_init, POLICY_INITS)
 
     def kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`rombrl_lite.policies.make_policy` for this kind."""
         hidden = self.mlp_hidden if self.kind == "mlp" else self.lstm_units
-        return {"hidden": hidden, "init_std": self.init_std}
+        return {"hidden": hidden, "init_std": self.init_std, "init": self.policy_init}
 
 
 @dataclass
@@ -186,6 +193,16 @@ class ModelBasedSettings:
     literal Algorithm 2). See :func:`~rombrl_lite.simulate.draw_models`."""
     sample_noise: bool = False
     """Add the models' learned noise N(0, Q) in simulation. Paper code: no."""
+    sim_refill: bool = True
+    """Each TRPO batch holds at least Samples valid simulated steps: trajectories that the
+    task's done rule (Ant) or a diverging model ends early are made up by more from fresh start
+    states (the original code's sampler; :func:`~rombrl_lite.simulate.simulate_steps`). False:
+    exactly Samples / T trajectories however early they end (this package before 2026-12-21).
+    Only terminating tasks see a difference."""
+    scoring_stops_at_done: bool = False
+    """Policy scoring on the models ends a trajectory at the task's done rule. The original
+    code's scoring ignores it and scores all T steps (False, the default); True: this package
+    before 2026-12-21. Only terminating tasks (Ant, Backward Ant) see a difference."""
     rollout_dtype: str = "float32"
     """Weights of the models in simulation and policy scoring: "float32", "bfloat16" (faster
     rollouts and scoring of 20 2x1024 models on a CPU with bf16 units, at bf16's ~3
@@ -337,6 +354,18 @@ PROFILE_SETTINGS: dict[str, dict[str, Any]] = {
     "paper": dict(sghmc_noise="counter", fit_dtype="auto", rollout_dtype="auto",
                   flush_denormal=True),
 }
+
+
+#: The behaviour of this package before the original code's remaining rules became the defaults
+#: (2026-12-21; docs/method.md §9): the simulated batch not refilled, the TRPO baseline fitted
+#: on the batch it scores, the policy scoring stopped at the done rule, torch's policy
+#: initialisation, zero dynamics biases, λ starting at 1. The committed quick results were made so, and the quick profile keeps these values (for
+#: every method) until quick is re-decided from the ablations (docs/results.md §11); smoke and
+#: paper run the original's rules. A stored config.json that lacks one of these fields was made
+#: with this value (:func:`added_since`).
+BEFORE_ORIGINAL_RULES: dict[str, Any] = dict(
+    sim_refill=False, baseline_fit="this_batch", scoring_stops_at_done=True, policy_init="torch",
+    bias_init="zero", lambda_init=1.0)
 
 
 def paper_row(task: str) -> str:
@@ -635,6 +664,8 @@ def _defaults(cfg: ExperimentConfig) -> dict[str, Any]:
     task's facts, the profile's model sizes."""
     spec, row = cfg.spec, paper_row(cfg.task)
     flat: dict[str, Any] = {"fvp": "finite_difference" if spec.policy == "lstm" else "exact"}
+    if cfg.profile == "quick":
+        flat |= BEFORE_ORIGINAL_RULES
     if spec.dynamics is not None:
         flat["scale"] = PAPER_TABLE[row][1]
         flat |= {k: v for k, v in TASK_FACTS[row].items() if k != "holdout"}
@@ -702,9 +733,20 @@ _NO_DEFAULT = object()
 
 
 def added_since(old: Any, new: Any, name: str) -> bool:
-    """True when a stored config lacks a field that the current code has at its declared
-    default: the field was added after the run, and its default is the behaviour the run had."""
-    return old == "<missing>" and leaf_default(name.rsplit(".", 1)[-1]) == new
+    """True when a stored config lacks a field that the current code has at the value the run
+    had: the field was added after the run, which ran with its declared default or, for the
+    fields of :data:`BEFORE_ORIGINAL_RULES`, with the behaviour recorded there."""
+    leaf = name.rsplit(".", 1)[-1]
+    had = BEFORE_ORIGINAL_RULES[leaf] if leaf in BEFORE_ORIGINAL_RULES else leaf_default(leaf)
+    return old == "<missing>" and had == new
+
+
+def unread_settings(method: str) -> tuple[str, ...]:
+    """Dotted prefixes (in a run record) of the settings nodes that ``method`` records but
+    does not read (sb3's PPO: the policy node, :data:`_NOT_READ_BY`): a difference there is no
+    difference of the run."""
+    names = {PolicyConfig: "policy"}
+    return tuple(f"resolved.settings.{names[c]}." for c in _NOT_READ_BY.get(method, ()))
 
 
 def diff_dicts(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:

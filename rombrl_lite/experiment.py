@@ -39,7 +39,14 @@ from typing import Any, Protocol
 import torch
 
 from . import __version__
-from .config import ExperimentConfig, added_since, diff_dicts, resolve, resolved_dict
+from .config import (
+    ExperimentConfig,
+    added_since,
+    diff_dicts,
+    resolve,
+    resolved_dict,
+    unread_settings,
+)
 from .results import (
     BadRunFolder,
     CorruptCheckpoint,
@@ -489,7 +496,8 @@ def _run_diffs(stored: dict[str, Any], record: dict[str, Any]) -> list[tuple[str
             typed = _typed_source(stored)
             if typed is None or str(Path(typed).resolve()) != mine["folder"]:
                 diffs.append((_TYPED_SOURCE[0], typed, _typed_source(record)))
-    return [d for d in diffs if not added_since(*d[1:], d[0])]
+    unread = unread_settings(record["config"]["method"])
+    return [d for d in diffs if not added_since(*d[1:], d[0]) and not d[0].startswith(unread)]
 
 
 def _identity(source: dict[str, Any]) -> dict[str, Any]:

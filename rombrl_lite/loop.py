@@ -55,24 +55,27 @@ class Timer:
             self.seconds[f"{phase}_s"] += time.perf_counter() - start
 
 
-#: The columns of every metrics row (docs/results.md); NaN where a method has none. Model
-#: calibration columns (``ev1_d<i>``, one per output dimension) come on top.
+#: The columns of every metrics row (docs/results.md); NaN where a method has none. Per-state-
+#: coordinate columns come on top: the models' explained variance (``ev1_d<i>``) and the
+#: fraction of simulated states out of the data range (``sim_oor_d<i>``).
+PER_DIM = ("ev1_d", "sim_oor_d")
 COLUMNS = (
     "train_transitions", "real_steps", "eval_return_mean", "eval_return_std",
     "train_return_mean", "model_nll", "model_mse", "ev1_mean", "ev1_reward", "ev1_min",
     "err_h1", "err_h10", "err_h30", "spread_ratio_h1", "spread_ratio_h10", "spread_ratio_h30",
-    "sim_out_of_range", "policy_iters", "best_model_return", "policy_resets",
+    "eval_len_mean", "eval_done_frac", "sim_out_of_range", "sim_done_frac", "sim_episodes",
+    "policy_iters", "best_model_return", "policy_resets",
     "collect_s", "fit_s", "check_s", "sim_s", "score_s", "trpo_s", "eval_s",
 )
 
 
 def metrics_row(**values: Any) -> dict[str, Any]:
     """A metrics row with every column of :data:`COLUMNS` (NaN where a method has none), plus
-    per-dimension calibration columns ``ev1_d<i>``."""
-    unknown = {k for k in values if k not in COLUMNS and not k.startswith("ev1_d")}
+    the per-coordinate columns (:data:`PER_DIM`)."""
+    unknown = {k for k in values if k not in COLUMNS and not k.startswith(PER_DIM)}
     if unknown:
         raise KeyError(f"metrics_row: unknown metric columns {sorted(unknown)}")
-    extra = {k: v for k, v in values.items() if k.startswith("ev1_d")}
+    extra = {k: v for k, v in values.items() if k.startswith(PER_DIM)}
     return {c: values.get(c, math.nan) for c in COLUMNS} | extra
 
 
@@ -108,14 +111,18 @@ class RealEnvMethod:
 
     def evaluate(self, policy) -> dict[str, float]:
         """The deterministic policy on ``eval_episodes`` real episodes; the same start states at
-        every iteration (fixed reset seeds). Counts the steps in ``real_steps``."""
+        every iteration (fixed reset seeds). Counts the steps in ``real_steps``. Besides the
+        return: the mean episode length and the fraction of episodes the env's termination
+        ended before T (on these tasks only Ant's and Backward Ant's torso height does)."""
         batch = collect(self.env, policy, self.cfg.budget.horizon,
                         n_episodes=self.cfg.eval_episodes, exploration="deterministic",
                         seed=self.seed_for(EVAL))
         self.real_steps += batch.n_steps
-        returns = batch.episode_returns()
+        returns, lengths = batch.episode_returns(), batch.mask.sum(1)
         return {"eval_return_mean": float(returns.mean()),
-                "eval_return_std": float(returns.std(unbiased=False))}
+                "eval_return_std": float(returns.std(unbiased=False)),
+                "eval_len_mean": float(lengths.float().mean()),
+                "eval_done_frac": float((lengths < self.cfg.budget.horizon).float().mean())}
 
     def counters(self) -> dict[str, int]:
         return {"iteration": self.iteration, "real_steps": self.real_steps,

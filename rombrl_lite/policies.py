@@ -23,6 +23,9 @@ from torch import Tensor, nn
 
 from .checks import check_choice, check_int
 
+#: Initial weights of a policy (:class:`~rombrl_lite.config.PolicyConfig` ``policy_init``).
+POLICY_INITS = ("xavier", "torch")
+
 LSTMState = tuple[Tensor, Tensor]
 
 
@@ -61,6 +64,30 @@ def mean_kl(old: tuple[Tensor, Tensor], new: tuple[Tensor, Tensor], mask: Tensor
 def mean_entropy(log_std: Tensor, mask: Tensor) -> Tensor:
     """Policy entropy averaged over the valid steps (constant per step: log-std is global)."""
     return masked_mean(gaussian_entropy(log_std).expand(mask.shape), mask)
+
+
+@torch.no_grad()
+def xavier_linear(layer: nn.Linear) -> None:
+    """rllab's dense layer: W ~ U(±√(6 / (fan_in + fan_out))) (Glorot uniform), b = 0."""
+    nn.init.xavier_uniform_(layer.weight)
+    nn.init.zeros_(layer.bias)
+
+
+@torch.no_grad()
+def xavier_lstm(lstm: nn.LSTM, recurrent_gain: float = 1.1) -> None:
+    """rllab's LSTM layer: each gate's input weights Glorot uniform, its recurrent weights
+    orthogonal times 1.1, biases 0 but the forget gate's 1.0 (rllab adds a constant forget
+    bias of 1 to a zero-initialised one: the same at the start). torch stacks the gates
+    (input, forget, cell, output) in ``weight_ih``/``weight_hh`` and has two bias vectors,
+    so the forget bias goes into one of them."""
+    h = lstm.hidden_size
+    for gate in range(4):
+        rows = slice(gate * h, (gate + 1) * h)
+        nn.init.xavier_uniform_(lstm.weight_ih_l0[rows])
+        nn.init.orthogonal_(lstm.weight_hh_l0[rows], gain=recurrent_gain)
+    nn.init.zeros_(lstm.bias_ih_l0)
+    nn.init.zeros_(lstm.bias_hh_l0)
+    lstm.bias_ih_l0[h:2 * h] = 1.0  # the forget gate
 
 
 def _check_dims(obs_dim: int, act_dim: int) -> None:
@@ -115,7 +142,7 @@ class GaussianMLPPolicy(_GaussianPolicy):
     recurrent = False
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (32, 32),
-                 init_std: float = 1.0) -> None:
+                 init_std: float = 1.0, init: str = "xavier") -> None:
         super().__init__(obs_dim, act_dim, init_std)
         layers: list[nn.Module] = []
         width = obs_dim
@@ -124,6 +151,9 @@ class GaussianMLPPolicy(_GaussianPolicy):
             width = h
         layers.append(nn.Linear(width, act_dim))
         self.mean_net = nn.Sequential(*layers)
+        if check_choice("init", init, POLICY_INITS) == "xavier":
+            for layer in self.mean_net[::2]:
+                xavier_linear(layer)
 
     def initial_state(self, batch_size: int) -> None:
         return None
@@ -147,12 +177,15 @@ class GaussianLSTMPolicy(_GaussianPolicy):
     recurrent = True
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: int = 32,
-                 init_std: float = 1.0) -> None:
+                 init_std: float = 1.0, init: str = "xavier") -> None:
         super().__init__(obs_dim, act_dim, init_std)
         check_int("hidden", hidden)
         self.hidden = hidden
         self.lstm = nn.LSTM(obs_dim + act_dim, hidden, batch_first=True)
         self.head = nn.Linear(hidden, act_dim)
+        if check_choice("init", init, POLICY_INITS) == "xavier":
+            xavier_lstm(self.lstm)
+            xavier_linear(self.head)
 
     def initial_state(self, batch_size: int) -> LSTMState:
         zeros = torch.zeros(1, batch_size, self.hidden, dtype=self.head.weight.dtype)

@@ -26,6 +26,10 @@ Root-sampling modes (``root_sampling``):
 * ``"per_batch"`` (the original code): one model for the whole batch.
 * ``"per_step"``: a fresh model at every step of every trajectory (balanced per step unless
   ``balanced=False``): no longer a belief over one fixed MDP, shown in notebook 02 as the contrast.
+
+A TRPO batch (:func:`simulate_steps`) holds at least Samples valid steps, as the original code's
+sampler does: trajectories that end early (Ant's done rule, a diverging model) are made up by
+more trajectories from fresh start states, each with its own root-sampled model (``refill``).
 """
 
 from __future__ import annotations
@@ -34,12 +38,14 @@ from typing import NamedTuple
 
 import torch
 
+import math
+
 from .checks import check_choice, check_int
 from .envs import TaskSpec
 from .envs.tasks import never_done
 from .models import SampledModels
 from .policies import Policy
-from .trajectories import Trajectories
+from .trajectories import Trajectories, concat
 
 ROOT_SAMPLING = ("per_trajectory", "per_batch", "per_step")
 SIM_EXPLORATION = ("policy", "deterministic")
@@ -53,6 +59,9 @@ class Simulation(NamedTuple):
     model_index: torch.Tensor
     """[n, horizon] long: the model (index into ``models``) that predicted each step; constant
     along a row for ``per_trajectory``, constant everywhere for ``per_batch``."""
+    ended: torch.Tensor
+    """[n] bool: the trajectory was ended before T by the task's done rule (Ant's centre of
+    mass leaving [0.2, 1.0]), not by the horizon or a diverging model."""
 
 
 def draw_models(k: int, n: int, balanced: bool, generator: torch.Generator | None
@@ -120,27 +129,69 @@ def simulate(models: SampledModels, policy: Policy, task: TaskSpec, start_states
         chosen = int(torch.randint(k, (1,), generator=generator))
         model_index = torch.full((n, horizon), chosen, dtype=torch.long)
         # run the one model alone: predict() would pad the rows of all k models
-        batch, kept = _unroll(models.subset([chosen]), policy, task, start_states,
-                              torch.zeros_like(model_index), exploration, generator, sample_noise)
-        return Simulation(batch, model_index[kept])
+        batch, kept, ended = _unroll(models.subset([chosen]), policy, task, start_states,
+                                     torch.zeros_like(model_index), exploration, generator,
+                                     sample_noise)
+        return Simulation(batch, model_index[kept], ended)
     if root_sampling == "per_trajectory":
         model_index = draw_models(k, n, balanced, generator)[:, None].repeat(1, horizon)
     else:
         model_index = torch.stack([draw_models(k, n, balanced, generator)
                                    for _ in range(horizon)], 1)
-    batch, kept = _unroll(models, policy, task, start_states, model_index, exploration,
-                          generator, sample_noise)
-    return Simulation(batch, model_index[kept])
+    batch, kept, ended = _unroll(models, policy, task, start_states, model_index, exploration,
+                                 generator, sample_noise)
+    return Simulation(batch, model_index[kept], ended)
+
+
+@torch.no_grad()
+def simulate_steps(models: SampledModels, policy: Policy, task: TaskSpec,
+                   start_pool: torch.Tensor, horizon: int, steps: int, refill: bool = True,
+                   root_sampling: str = "per_trajectory",
+                   generator: torch.Generator | None = None, balanced: bool = True,
+                   sample_noise: bool = False) -> Simulation:
+    """One TRPO batch: n = max(steps // T, 1) trajectories from start states drawn with
+    replacement from ``start_pool`` [m, obs_dim] (sampling the policy's Gaussian).
+
+    With ``refill`` (the original code's sampler, which collects completed paths until they
+    hold the batch size) trajectories that end before T are made up: while the batch holds fewer
+    than ``steps`` valid steps, another wave of trajectories (at most n, as many as the mean
+    length so far says are missing) is simulated from fresh start states, each with its own
+    root-sampled model. On a task that never ends early the first wave is the whole batch, the
+    same as without refill. The original code's shared model, redrawn for every running
+    trajectory whenever any one ends, is not copied: it breaks root sampling (docs/method.md
+    §9). Without ``refill``: exactly the n trajectories, however early they end.
+    """
+    check_int("steps", steps, where="simulate_steps: ")
+    n = max(steps // horizon, 1)
+    waves, total, episodes = [], 0, 0
+    while True:
+        rows = torch.randint(start_pool.shape[0], (n,), generator=generator)
+        wave = simulate(models, policy, task, start_pool[rows], horizon, root_sampling,
+                        generator=generator, exploration="policy", balanced=balanced,
+                        sample_noise=sample_noise)
+        waves.append(wave)
+        total, episodes = total + int(wave.batch.mask.sum()), episodes + wave.batch.n_episodes
+        if not refill or total >= steps:
+            break
+        n = min(n, max(math.ceil((steps - total) * episodes / total), 1))
+    if len(waves) == 1:
+        return waves[0]
+    return Simulation(concat([w.batch for w in waves]),
+                      torch.cat([w.model_index for w in waves]),
+                      torch.cat([w.ended for w in waves]))
 
 
 def _unroll(models: SampledModels, policy: Policy, task: TaskSpec, start_states: torch.Tensor,
             model_index: torch.Tensor, exploration: str, generator: torch.Generator | None,
-            sample_noise: bool) -> tuple[Trajectories, torch.Tensor]:
+            sample_noise: bool, stop_at_done: bool = True
+            ) -> tuple[Trajectories, torch.Tensor, torch.Tensor]:
     """The batched time loop; row i's step t is predicted by model ``model_index[i, t]``.
 
-    Returns the batch and the indices of the rows it keeps: a row whose very first prediction
-    is not finite has no valid step and is dropped (all rows are kept unless a model diverges).
-    An empty batch (every row diverged at once) raises FloatingPointError.
+    Returns the batch, the indices of the rows it keeps (a row whose very first prediction is
+    not finite has no valid step and is dropped; all rows are kept unless a model diverges) and
+    which kept rows the task's done rule ended before T (never when ``stop_at_done`` is False:
+    the rule is then ignored, as the original code's policy scoring does). An empty batch
+    (every row diverged at once) raises FloatingPointError.
 
     Stored actions mirror ``rollout.collect``: the raw Gaussian sample under "policy" (TRPO's
     likelihood needs it), the clipped mean under "deterministic"; the LSTM's a_{t−1} input is the
@@ -150,11 +201,12 @@ def _unroll(models: SampledModels, policy: Policy, task: TaskSpec, start_states:
     fixed = bool((model_index == model_index[:, :1]).all())  # each row keeps its model
     groups = models.row_groups(model_index[:, 0]) if fixed else None
     deterministic = exploration == "deterministic"
-    can_end = task.done_fn is not never_done
+    can_end = stop_at_done and task.done_fn is not never_done
     s = start_states.float()
     prev = torch.zeros(n, policy.act_dim)
     state = policy.initial_state(n)
     alive = torch.ones(n, dtype=torch.bool)
+    ended = torch.zeros(n, dtype=torch.bool)
     obs, actions, rewards, next_obs, valid = [], [], [], [], []
     for t in range(horizon):
         a, state = policy.act(s, prev, state, deterministic=deterministic, generator=generator)
@@ -171,8 +223,10 @@ def _unroll(models: SampledModels, policy: Policy, task: TaskSpec, start_states:
         for store, value in zip((obs, actions, rewards, next_obs, valid),
                                 (s, a, r, s_next, alive), strict=True):
             store.append(value)
-        if can_end:
-            alive = alive & ~task.done_fn(s_next)  # done after this (valid) step
+        if can_end and t < horizon - 1:
+            done = alive & task.done_fn(s_next)  # done after this (valid) step
+            ended |= done
+            alive = alive & ~done
         living = int(alive.sum())
         if living == 0:
             break
@@ -185,7 +239,7 @@ def _unroll(models: SampledModels, policy: Policy, task: TaskSpec, start_states:
                                  "finite (the dynamics models diverge from these start states)")
     return Trajectories(obs=_stack(obs, pad)[kept], actions=_stack(actions, pad)[kept],
                         rewards=_stack(rewards, pad)[kept], mask=_stack(valid, pad)[kept],
-                        next_obs=_stack(next_obs, pad)[kept]), kept
+                        next_obs=_stack(next_obs, pad)[kept]), kept, ended[kept]
 
 
 def _stack(steps: list[torch.Tensor], pad: int) -> torch.Tensor:
@@ -198,18 +252,22 @@ def _stack(steps: list[torch.Tensor], pad: int) -> torch.Tensor:
 
 @torch.no_grad()
 def model_returns(models: SampledModels, policy: Policy, task: TaskSpec,
-                  start_states: torch.Tensor, horizon: int) -> torch.Tensor:
+                  start_states: torch.Tensor, horizon: int, stop_at_done: bool = False
+                  ) -> torch.Tensor:
     """[k, n]: the deterministic policy's return from each start state under EACH of the k models.
 
     The policy scoring step (the original code's "validation", docs/method.md §4): its mean over
     all sampled models and a fixed set of start states scores a policy. One batched simulation of
-    k·n trajectories, trajectory (i, j) on model i from start state j.
+    k·n trajectories, trajectory (i, j) on model i from start state j, over all T steps whatever
+    the task's done rule says (the original code's rule); ``stop_at_done`` ends a trajectory at
+    it instead (this package before 2026-12-21).
     """
     _check(models, policy, task, start_states, horizon, "per_trajectory", "deterministic")
     k, n = len(models), start_states.shape[0]
     starts = start_states.repeat(k, 1)  # row i·n + j: start j ...
     index = torch.arange(k).repeat_interleave(n)[:, None].expand(k * n, horizon)  # ... model i
-    batch, kept = _unroll(models, policy, task, starts, index, "deterministic", None, False)
+    batch, kept, _ = _unroll(models, policy, task, starts, index, "deterministic", None, False,
+                             stop_at_done)
     returns = torch.full((k * n,), float("nan"))  # NaN: the model diverged at the first step
     returns[kept] = batch.episode_returns().to(returns.dtype)
     return returns.view(k, n)

@@ -53,11 +53,11 @@ class TRPOConfig:
     """Shift and scale the advantages to mean 0, std 1 over valid steps. Paper: yes."""
     baseline_ridge: float = 1e-5
     """Ridge coefficient of the linear feature baseline's least squares. Paper 1e-5."""
-    baseline_fit: str = "this_batch"
-    """Which fit of the linear baseline V scores a batch: "this_batch" (fitted on the batch it
-    scores; our default until quick is re-run with the original's rules) or "previous_batch"
-    (the original code's rllab order: one baseline for the whole run, predicting with the fit
-    of the previous batch, V = 0 before the first, then refitted on this batch)."""
+    baseline_fit: str = "previous_batch"
+    """Which fit of the linear baseline V scores a batch: "previous_batch" (the original code's
+    rllab order: one baseline for the whole run, predicting with the fit of the previous batch,
+    V = 0 before the first, then refitted on this batch) or "this_batch" (fitted on the batch it
+    scores: this package before 2026-12-21, which the quick profile keeps for now)."""
     fvp: str = "exact"
     """Fisher-vector product: "exact" (double backprop of the mean KL) or "finite_difference"
     (gradient differences, rllab's FiniteDifferenceHvp, which the original code used for the

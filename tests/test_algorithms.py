@@ -13,10 +13,12 @@ from rombrl_lite.experiment import make_algorithm as build
 TASK = "half_cheetah"  # T = 100, never terminates: the real-step count is a known answer
 TIMES = ("collect_s", "fit_s", "check_s", "sim_s", "score_s", "trpo_s", "eval_s")
 _ALL = ("train_transitions", "real_steps", "eval_return_mean", "eval_return_std",
-        "train_return_mean", "policy_iters", "trpo_s", "eval_s")
+        "train_return_mean", "policy_iters", "trpo_s", "eval_s", "eval_len_mean",
+        "eval_done_frac")
 _MODEL = ("model_nll", "model_mse", "best_model_return", "collect_s", "fit_s", "check_s",
           "sim_s", "score_s", "ev1_mean", "ev1_reward", "err_h1", "err_h10", "err_h30",
-          "spread_ratio_h1", "spread_ratio_h10", "sim_out_of_range", "policy_resets")
+          "spread_ratio_h1", "spread_ratio_h10", "sim_out_of_range", "policy_resets",
+          "sim_done_frac", "sim_episodes", "sim_oor_d0", "sim_oor_d17")
 #: The columns each method must fill with finite numbers (the others are NaN: no model).
 FINITE = {m: _ALL + (() if m in MODEL_FREE else _MODEL) for m in METHODS}
 
@@ -61,6 +63,12 @@ def test_method_runs_counts_steps_is_deterministic_and_resumes(method):
         for k in FINITE[method]:
             assert math.isfinite(r[k]), f"{method}: {k} = {r[k]}"
         assert r["policy_iters"] >= 1
+        # Half Cheetah never terminates: full evaluation episodes, and (smoke: Samples = 4 T)
+        # 4 simulated trajectories per TRPO batch, none ended by a done rule
+        assert (r["eval_len_mean"], r["eval_done_frac"]) == (100, 0)
+        if method not in MODEL_FREE:
+            assert (r["sim_episodes"], r["sim_done_frac"]) == (4, 0)
+            assert "sim_oor_d17" in r and "sim_oor_d18" not in r  # one per state coordinate
     if method not in MODEL_FREE:
         assert len(algo.models) == (2 if "me_trpo" in method else 4)  # smoke k
         assert algo.x.shape[0] == 200 and algo.starts.shape[0] == 2, "one of two episodes held out"
@@ -76,8 +84,9 @@ def test_method_runs_counts_steps_is_deterministic_and_resumes(method):
 
 @pytest.mark.parametrize("method", ["bnn_mlp", "trpo"])
 def test_the_original_baseline_order_carries_over_iterations_and_resumes(method):
-    """baseline_fit=previous_batch: one baseline for the run, in the checkpoint; a resumed run
-    scores its next batch with the same fit, so its row is the uninterrupted run's."""
+    """baseline_fit=previous_batch (the default): one baseline for the run, in the checkpoint; a
+    resumed run scores its next batch with the same fit, so its row is the uninterrupted
+    run's. this_batch keeps no baseline."""
     options = {"baseline_fit": "previous_batch"}
     algo = build(cfg(method, options=options))
     first = algo.iterate()
@@ -88,7 +97,8 @@ def test_the_original_baseline_order_carries_over_iterations_and_resumes(method)
     resumed.load_state_dict(state)
     assert torch.equal(resumed.baseline.coeffs, state["baseline"]["coeffs"])
     assert_same(results(resumed.iterate()), results(second))
-    today = build(cfg(method))
+    assert build(cfg(method)).baseline is not None  # the default
+    today = build(cfg(method, options={"baseline_fit": "this_batch"}))
     assert today.baseline is None and "baseline" not in today.state_dict()
     today.iterate()  # the same data; V fitted on the batch instead of V = 0: another policy
     ours, theirs = today.policy.state_dict(), build(cfg(method, options=options))

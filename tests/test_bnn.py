@@ -224,3 +224,22 @@ def test_warm_started_fits_on_growing_data_keep_their_weights_under_the_default_
             rose = [b > a * 1.05 for a, b in zip(mse, mse[1:], strict=False)]
             assert not any(rose), f"held-out MSE rose: {mse}"
     assert shrink["paper"] < 0.75, shrink  # the collapse this test guards against is real
+
+
+def test_dynamics_biases_start_as_the_original_code_s_and_zero_keeps_the_old_weights():
+    """bias_init="glorot": biases U(±√(3/m)) (TF's Glorot on a bias of width m), log λ =
+    log lambda_init; "zero": zero biases and the very weights of the zero-bias layout."""
+    g = torch.Generator().manual_seed(0)
+    net = ProbabilisticMLP(3, 6, 4, (64, 64), "relu", g)
+    for b in net.biases:
+        bound, largest = math.sqrt(3 / b.shape[-1]), float(b.detach().abs().max())
+        assert 0.8 * bound < largest <= bound
+    torch.testing.assert_close(net.log_lam.detach(), torch.full((3,), math.log(5.0)))
+    old = ProbabilisticMLP(3, 6, 4, (64, 64), "relu", torch.Generator().manual_seed(0),
+                           bias_init="zero", lambda_init=1.0)
+    assert not any(b.any() for b in old.biases) and not old.log_lam.any()
+    assert torch.equal(old.weights[0], net.weights[0])  # drawn first, before any bias
+    with pytest.raises(ValueError, match="bias_init"):
+        BNNConfig(bias_init="xavier")
+    with pytest.raises(ValueError, match="lambda_init"):
+        BNNConfig(lambda_init=0.0)

@@ -1,5 +1,6 @@
 """Configs: the paper preset is the appendix table, one settings tree, options checked by type."""
 
+import dataclasses
 import typing
 
 import pytest
@@ -253,7 +254,7 @@ def test_every_committed_run_config_still_resolves_to_its_recorded_tree():
     since at its default aside), so the folders are re-used, not refused."""
     from pathlib import Path
 
-    from rombrl_lite.config import added_since
+    from rombrl_lite.config import added_since, unread_settings
     from rombrl_lite.results import read_config
 
     root = Path(__file__).resolve().parent.parent / "results"
@@ -264,7 +265,41 @@ def test_every_committed_run_config_still_resolves_to_its_recorded_tree():
             continue
         cfg = ExperimentConfig.from_dict(doc["config"])
         diffs = [d for d in diff_dicts(doc["resolved"], resolved_dict(cfg), "resolved")
-                 if not added_since(*d[1:], d[0])]
+                 if not added_since(*d[1:], d[0])
+                 and not d[0].startswith(unread_settings(cfg.method))]
         assert not diffs, (path, diffs)
         checked += 1
     assert checked >= 190
+
+
+@pytest.mark.parametrize("method", ["online_bnn_lstm", "me_trpo", "trpo"])
+def test_quick_keeps_the_behaviour_of_its_committed_runs_and_the_others_the_original_rules(
+        method):
+    """The original code's rules of 2026-12-21 are the defaults (smoke, paper); quick keeps the
+    behaviour its committed runs were made with, for every method that reads the setting."""
+    from rombrl_lite.config import BEFORE_ORIGINAL_RULES, added_since, leaf_default
+
+    def leaves(settings):
+        flat = {}
+        for node in (settings, settings.policy, getattr(settings, "dynamics", None)):
+            if node is not None:
+                flat |= {f.name: getattr(node, f.name) for f in dataclasses.fields(node)}
+        return flat
+
+    for profile in ("smoke", "quick", "paper"):
+        got = leaves(resolve(ExperimentConfig("ant", method, profile)))
+        for name, before in BEFORE_ORIGINAL_RULES.items():
+            if name not in got:
+                continue  # a setting this method does not have (trpo: no dynamics)
+            if profile == "quick":
+                assert got[name] == before, (profile, name)
+            else:
+                assert got[name] == leaf_default(name) != before, (profile, name)
+    # a stored config without the field ran with the old behaviour: quick's, not paper's
+    assert added_since("<missing>", False, "resolved.settings.sim_refill")
+    assert not added_since("<missing>", True, "resolved.settings.sim_refill")
+    assert added_since("<missing>", "torch", "resolved.settings.policy.policy_init")
+    # an explicit option still wins over the profile
+    quick = resolve(ExperimentConfig("ant", "online_bnn_mlp", "quick",
+                                     options={"sim_refill": True, "policy_init": "xavier"}))
+    assert quick.sim_refill and quick.policy.policy_init == "xavier"

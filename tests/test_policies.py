@@ -4,6 +4,7 @@ import math
 
 import pytest
 import torch
+from torch import nn
 from torch.distributions import Normal, kl_divergence
 
 from rombrl_lite.policies import (
@@ -117,3 +118,35 @@ def test_bad_input_raises_clearly():
     with pytest.raises(ValueError, match=r"obs must be \[N, T, 3\]"):
         pol.distribution(torch.zeros(4, 3), torch.zeros(4, 2))
     assert math.isclose(float(pol.log_std.detach().exp()[0]), 1.0)
+
+
+def test_xavier_init_is_rllab_s_and_torch_init_is_torch_s():
+    """policy_init="xavier" (the original code's): Glorot-uniform weights, zero biases; the
+    LSTM's recurrent weights orthogonal x 1.1 per gate and a forget bias of 1. "torch": the
+    layers exactly as torch initialises them (this package before the switch)."""
+    mlp = make_policy("mlp", 5, 2, hidden=(32, 32))
+    for layer in mlp.mean_net[::2]:
+        bound = math.sqrt(6 / (layer.in_features + layer.out_features))
+        largest = float(layer.weight.detach().abs().max())
+        assert 0.9 * bound < largest <= bound
+        assert not layer.bias.any()
+    lstm = make_policy("lstm", 5, 2, hidden=32)
+    h = 32
+    for gate in range(4):
+        w = lstm.lstm.weight_hh_l0[gate * h:(gate + 1) * h].detach()
+        torch.testing.assert_close(w @ w.T, 1.21 * torch.eye(h), atol=1e-5, rtol=0)
+        wx = lstm.lstm.weight_ih_l0[gate * h:(gate + 1) * h]
+        assert float(wx.detach().abs().max()) <= math.sqrt(6 / (7 + h))
+    bias = lstm.lstm.bias_ih_l0 + lstm.lstm.bias_hh_l0
+    assert torch.equal(bias, torch.cat([torch.zeros(h), torch.ones(h), torch.zeros(2 * h)]))
+    assert not lstm.head.bias.any()
+
+    torch.manual_seed(4)
+    old = make_policy("lstm", 5, 2, init="torch")
+    torch.manual_seed(4)
+    lstm_layer, head = nn.LSTM(7, 32, batch_first=True), nn.Linear(32, 2)
+    for a, b in zip(old.lstm.parameters(), lstm_layer.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert torch.equal(old.head.weight, head.weight) and old.head.bias.any()
+    with pytest.raises(ValueError, match="init"):
+        make_policy("mlp", 5, 2, init="glorot")

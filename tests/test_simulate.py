@@ -8,7 +8,10 @@ from rombrl_lite.bnn import ProbabilisticMLP
 from rombrl_lite.envs import get_task
 from rombrl_lite.models import MinMaxScaler, SampledModels
 from rombrl_lite.policies import make_policy
-from rombrl_lite.simulate import draw_models, model_returns, simulate
+import dataclasses
+
+from rombrl_lite.envs.tasks import never_done
+from rombrl_lite.simulate import draw_models, model_returns, simulate, simulate_steps
 
 
 def identity_scaler(dim: int) -> MinMaxScaler:
@@ -328,3 +331,63 @@ def test_policy_paths_real_episode_is_the_envs_own_and_each_model_predicts_its_o
                                    rtol=0)
     assert paths.predicted_returns.shape == (len(INCREMENTS),)
     assert bool(torch.isfinite(paths.predicted_returns).all())
+
+
+def _falling_ant():
+    """Ant (T = 8) on four constant models whose torso rises 0.125 (i + 1) per step from 0.5:
+    done after 5, 3, 2, 2 steps on models 0-3 (test_done_masks_later_steps_known_lengths)."""
+    ant = get_task("ant", horizon=8)
+    models = constant_models([0.125, 0.25, 0.375, 0.5], ant.obs_dim, ant.act_dim)
+    pool = torch.zeros(3, ant.obs_dim)
+    pool[:, 2] = 0.5
+    return ant, models, pool
+
+
+def test_refill_makes_up_the_steps_of_trajectories_that_end_early():
+    ant, models, pool = _falling_ant()
+    length = {0: 5, 1: 3, 2: 2, 3: 2}
+
+    def batch(refill):
+        return simulate_steps(models, policy_for(ant), ant, pool, 8, 64, refill,
+                              generator=torch.Generator().manual_seed(0))
+
+    short, full = batch(False), batch(True)
+    assert short.batch.n_episodes == 8 and int(short.batch.mask.sum()) < 64
+    assert int(full.batch.mask.sum()) >= 64 > int(full.batch.mask.sum()) - 8 * 5
+    assert full.batch.n_episodes > 8 and full.ended.all() and short.ended.all()
+    for row in range(full.batch.n_episodes):  # every trajectory keeps its own model
+        model = int(full.model_index[row, 0])
+        assert (full.model_index[row] == model).all()
+        assert int(full.batch.lengths[row]) == length[model]
+    # the first wave is the batch without refill
+    for name in ("obs", "actions", "rewards", "mask"):
+        assert torch.equal(getattr(full.batch, name)[:8], getattr(short.batch, name))
+
+
+def test_refill_changes_nothing_on_a_task_that_never_ends():
+    models = constant_models(INCREMENTS, SWIMMER.obs_dim, SWIMMER.act_dim)
+    pool = torch.randn(5, SWIMMER.obs_dim, generator=torch.Generator().manual_seed(1))
+    a, b = (simulate_steps(models, policy_for(SWIMMER), SWIMMER, pool, 6, 30, refill,
+                           generator=torch.Generator().manual_seed(2)) for refill in (True, False))
+    g = torch.Generator().manual_seed(2)
+    rows = torch.randint(5, (5,), generator=g)
+    c = simulate(models, policy_for(SWIMMER), SWIMMER, pool[rows], 6, generator=g)
+    for name in ("obs", "actions", "rewards", "mask"):
+        assert torch.equal(getattr(a.batch, name), getattr(b.batch, name))
+        assert torch.equal(getattr(a.batch, name), getattr(c.batch, name))
+    assert a.batch.n_episodes == 5 and not a.ended.any()
+
+
+def test_policy_scoring_ignores_the_done_rule_unless_told():
+    """The original code scores all T steps: the same returns as on an Ant that never ends;
+    ``stop_at_done`` gives the returns of the trajectories cut at the done rule."""
+    ant, models, pool = _falling_ant()
+    policy = policy_for(ant)
+    endless = dataclasses.replace(ant, done_fn=never_done)
+    scored = model_returns(models, policy, ant, pool, 8)
+    torch.testing.assert_close(scored, model_returns(models, policy, endless, pool, 8))
+    stopped = model_returns(models, policy, ant, pool, 8, stop_at_done=True)
+    for i in range(4):
+        sim = simulate(models.subset([i]), policy, ant, pool, 8, exploration="deterministic")
+        torch.testing.assert_close(stopped[i], sim.batch.episode_returns().float())
+    assert not torch.allclose(scored, stopped)
