@@ -132,10 +132,22 @@ print("f(x) " + "".join(f"{v:7.2f}" for v in y_train[:, 0].tolist()))
 # made with that code, so this notebook uses it, and so does the package by default: the last
 # section shows that the paper's prior also breaks the paper-size MuJoCo networks.
 
+#
+# **Where the networks start.** The toy networks start with zero biases and $\lambda = 1$; the
+# package's default since 2026-12-21 is the original code's start (biases
+# $U(\pm\sqrt{3/m})$, $\lambda = 5$, docs/method.md §3.1), made for the MuJoCo dynamics. On this
+# toy at the quick budget that start changes the BNN's numbers a lot (measured: 90 % coverage
+# 0.28-0.32 instead of 0.53-0.56, NLL of $f$ 32-45 instead of 5-7.5, the ensemble's coverage 0.17
+# instead of 0.10-0.14): seven points and a few thousand SGHMC steps have not made the chain forget
+# where it began. The readings and exercises below are for the zero start; exercise 4 shows the
+# other.
+
 # %%
 def toy_config(cls, **kw):
-    """The toy network for both methods: 2x50 tanh, plain regression (no residual)."""
-    return cls(hidden=(50, 50), activation="tanh", residual=False, **kw)
+    """The toy network for both methods: 2x50 tanh, plain regression (no residual), starting
+    from zero biases and λ = 1 (the markdown above says why)."""
+    return cls(**{"hidden": (50, 50), "activation": "tanh", "residual": False,
+                  "bias_init": "zero", "lambda_init": 1.0, **kw})
 
 
 flat = Ensemble(1, 1, toy_config(EnsembleConfig, members=5, prior="paper",
@@ -664,3 +676,11 @@ if profile != "smoke":
 # then `calibration(me40)`. *Expect:* the gap std and the coverage stay where ME-20 has them
 # (a few hundredths; about a tenth): each member finds the same fit of seven points, so adding
 # members adds copies, not disagreement.
+#
+# **Exercise 4.** The original code's start. Run
+# `calibration(bnn_fit(k=10, bias_init="glorot", lambda_init=5.0))` and compare it with the
+# BNN-10 row. *Expect:* a coverage and an NLL of $f$ far worse than that row's (the whole
+# calibration section run once with this start at quick measured BNN-10 at coverage 0.28 and NLL
+# 41, against 0.54 and 7.3): on seven points at this budget the samples still remember where the
+# chain started, so the toy's calibration numbers are a property of the schedule as much as of
+# the posterior.

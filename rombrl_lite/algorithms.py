@@ -84,8 +84,9 @@ class ModelBased(RealEnvMethod):
         self.policy = self._fresh_policy(0)
         in_dim, seed = task.obs_dim + task.act_dim, self.seed_for(MODEL)
         kind = Ensemble if cfg.spec.dynamics == "ensemble" else BNN
+        hidden = task.position_dims if s.dynamics_inputs == "no_position" else ()
         self.dynamics: StackedRegressor = kind(in_dim, task.obs_dim, s.dynamics, seed=seed,
-                                               progress=progress)
+                                               progress=progress, ignore_inputs=hidden)
         self.generator = torch.Generator().manual_seed(self.seed_for(SIM))
         self.baseline = LinearFeatureBaseline.for_run(s.trpo)  # None: one per batch
         # The fixed start states the policy is scored from: real initial states of seeded

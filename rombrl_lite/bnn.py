@@ -284,10 +284,13 @@ class StackedRegressor:
     """Data handling shared by :class:`BNN` and the ensemble: validation, scaling, minibatches.
 
     ``members`` networks are trained side by side as one :class:`ProbabilisticMLP`.
-    ``progress`` shows a tqdm bar (with ETA) during each fit."""
+    ``progress`` shows a tqdm bar (with ETA) during each fit. ``ignore_inputs``: input columns
+    the networks do not see (the input scaler maps them to 0; the residual still adds the whole
+    state), e.g. ME-TRPO's dynamics without the centre-of-mass position."""
 
     def __init__(self, in_dim: int, out_dim: int, config: ModelConfig, members: int,
-                 seed: int = 0, progress: bool = False) -> None:
+                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = ()
+                 ) -> None:
         check_int("in_dim", in_dim, 1)
         check_int("out_dim", out_dim, 1)
         check_int("members", members, 1)
@@ -298,7 +301,7 @@ class StackedRegressor:
         self.generator = torch.Generator().manual_seed(seed)
         self.net = ProbabilisticMLP(members, in_dim, out_dim, config.hidden, config.activation,
                                     self.generator, config.bias_init, config.lambda_init)
-        self.x_scaler = MinMaxScaler(in_dim, config.scaler_range)
+        self.x_scaler = MinMaxScaler(in_dim, config.scaler_range, ignore_inputs)
         self.y_scaler = MinMaxScaler(out_dim, config.scaler_range)
         self._cursor = torch.zeros(members, dtype=torch.long)
 
@@ -412,9 +415,10 @@ class BNN(StackedRegressor):
     """
 
     def __init__(self, in_dim: int, out_dim: int, config: BNNConfig | None = None,
-                 seed: int = 0, progress: bool = False) -> None:
+                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = ()
+                 ) -> None:
         super().__init__(in_dim, out_dim, config or BNNConfig(), members=1, seed=seed,
-                         progress=progress)
+                         progress=progress, ignore_inputs=ignore_inputs)
 
     def fit(self, x, y) -> SampledModels:
         """x: [N, in] (dynamics: [s, a]); y: [N, out] (dynamics: s'). Returns k samples."""

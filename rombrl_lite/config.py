@@ -52,6 +52,7 @@ from typing import Any
 from .bnn import BNNConfig, ModelConfig
 from .checks import check_choice, check_int, is_int, is_number
 from .ensemble import EnsembleConfig
+from .envs.tasks import get_task
 from .policies import POLICY_INITS
 from .precision import ROLLOUT_DTYPES
 from .profiles import PROFILES, check_profile
@@ -95,6 +96,7 @@ MODEL_BASED = tuple(m for m in METHODS if m not in MODEL_FREE)
 # the settings tree (the dynamics configs live in bnn.py / ensemble.py, TRPO's in trpo.py)
 # ---------------------------------------------------------------------------------------------
 POLICY_KINDS = ("mlp", "lstm")
+DYNAMICS_INPUTS = ("full", "no_position")
 
 
 def _derived(default: Any) -> Any:
@@ -199,6 +201,10 @@ class ModelBasedSettings:
     states (the original code's sampler; :func:`~rombrl_lite.simulate.simulate_steps`). False:
     exactly Samples / T trajectories however early they end (this package before 2026-12-21).
     Only terminating tasks see a difference."""
+    dynamics_inputs: str = "full"
+    """What the dynamics network reads: "full" (all of [s, a], RoMBRL's code) or "no_position"
+    (without the centre-of-mass position, as ME-TRPO's own code: x, y on Swimmer, Snake and Ant,
+    x on Half Cheetah; TaskSpec.position_dims). The residual s' = s + Δ keeps the position."""
     scoring_stops_at_done: bool = False
     """Policy scoring on the models ends a trajectory at the task's done rule. The original
     code's scoring ignores it and scores all T steps (False, the default); True: this package
@@ -234,6 +240,7 @@ class ModelBasedSettings:
     policy (the transfer protocol of docs/method.md §7, :mod:`rombrl_lite.transfer`)."""
     def __post_init__(self) -> None:
         check_choice("root_sampling", self.root_sampling, ROOT_SAMPLING)
+        check_choice("dynamics_inputs", self.dynamics_inputs, DYNAMICS_INPUTS)
         check_choice("rollout_dtype", self.rollout_dtype, ROLLOUT_DTYPES)
         for name in ("score_every", "patience", "scoring_starts", "reset_non_increasing"):
             check_int(name, getattr(self, name))
@@ -569,6 +576,9 @@ _READ_ONLY_IF: dict[str, typing.Callable[[str, Any], str | None]] = {
         "balance"),
     "terminal_penalty": lambda task, s: None if task.startswith("diff_drive") else (
         "only the diff_drive tasks have a terminal penalty"),
+    "dynamics_inputs": lambda task, s: None if get_task(task).position_dims else (
+        f"ME-TRPO's code hides no position input on {task!r} (its observation has no "
+        f"centre-of-mass x, y)"),
 }
 
 

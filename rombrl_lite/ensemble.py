@@ -35,10 +35,11 @@ class Ensemble(StackedRegressor):
     """``fit(x, y)``: ``adam_steps`` Adam steps on every member, warm-started at each fit."""
 
     def __init__(self, in_dim: int, out_dim: int, config: EnsembleConfig | None = None,
-                 seed: int = 0, progress: bool = False) -> None:
+                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = ()
+                 ) -> None:
         config = config or EnsembleConfig()
         super().__init__(in_dim, out_dim, config, members=config.members, seed=seed,
-                         progress=progress)
+                         progress=progress, ignore_inputs=ignore_inputs)
 
     def fit(self, x, y) -> SampledModels:
         """x: [N, in] (dynamics: [s, a]); y: [N, out] (dynamics: s'). Returns the k members."""

@@ -62,10 +62,19 @@ class MinMaxScaler:
     so far gets span 1 (it maps to −r) instead of dividing by zero.
     """
 
-    def __init__(self, dim: int, value_range: float = 10.0) -> None:
+    def __init__(self, dim: int, value_range: float = 10.0, ignore: tuple[int, ...] = ()) -> None:
         self.range = value_range
         self.low = torch.full((dim,), math.inf)
         self.high = torch.full((dim,), -math.inf)
+        self.ignore = tuple(int(i) for i in ignore)
+        if any(not 0 <= i < dim for i in self.ignore):
+            raise ValueError(f"MinMaxScaler: ignore {self.ignore} names columns outside 0..{dim - 1}")
+        #: columns ``transform`` sets to 0 (the centre of the range): a network reading the
+        #: scaled inputs cannot see them (ME-TRPO's dynamics inputs without x, y)
+        self._keep = None
+        if self.ignore:
+            self._keep = torch.ones(dim)
+            self._keep[list(self.ignore)] = 0.0
 
     @property
     def fitted(self) -> bool:
@@ -91,7 +100,8 @@ class MinMaxScaler:
         return factor
 
     def transform(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.low) * self.factor() - self.range
+        z = (x - self.low) * self.factor() - self.range
+        return z if self._keep is None else z * self._keep
 
     def inverse_transform(self, z: torch.Tensor) -> torch.Tensor:
         return (z + self.range) / self.factor() + self.low
@@ -104,11 +114,12 @@ class MinMaxScaler:
         return MinMaxScaler.from_state_dict(self.state_dict())
 
     def state_dict(self) -> dict:
-        return {"range": self.range, "low": self.low.clone(), "high": self.high.clone()}
+        return {"range": self.range, "low": self.low.clone(), "high": self.high.clone(),
+                **({"ignore": list(self.ignore)} if self.ignore else {})}
 
     @classmethod
     def from_state_dict(cls, state: dict) -> MinMaxScaler:
-        new = cls(state["low"].numel(), state["range"])
+        new = cls(state["low"].numel(), state["range"], tuple(state.get("ignore", ())))
         new.low, new.high = state["low"].clone(), state["high"].clone()
         return new
 

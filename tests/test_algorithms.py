@@ -188,3 +188,16 @@ def test_online_posterior_update_runs_differs_from_offline_and_resumes(method):
     resumed = build(cfg(method))
     resumed.load_state_dict(state)
     assert_same(results(resumed.iterate()), results(rows[1]))
+
+
+def test_me_trpo_s_dynamics_inputs_hide_the_position_where_its_code_does():
+    """dynamics_inputs=no_position: the task's centre-of-mass position columns (Swimmer x, y;
+    Half Cheetah x) are the input scaler's ignored ones; refused on a task without them."""
+    for task, hidden in (("swimmer", (0, 1)), ("half_cheetah", (0,))):
+        algo = build(ExperimentConfig(task, "me_trpo", "smoke",
+                                      options={"dynamics_inputs": "no_position"}))
+        assert algo.dynamics.x_scaler.ignore == hidden
+    assert build(ExperimentConfig("swimmer", "me_trpo", "smoke")).dynamics.x_scaler.ignore == ()
+    with pytest.raises(ValueError, match="hides no position input on 'hopper'"):
+        build(ExperimentConfig("hopper", "me_trpo", "smoke",
+                               options={"dynamics_inputs": "no_position"}))

@@ -59,3 +59,24 @@ def test_bad_inputs_are_named():
         _config(adam_steps=-5)
     with pytest.raises(ValueError, match=r"y must have shape \[N, 1\]"):
         Ensemble(1, 1, _config()).fit(torch.zeros(4, 1), torch.zeros(4, 2))
+
+
+def test_ignored_inputs_are_invisible_to_the_members_but_the_residual_keeps_them():
+    """ME-TRPO's dynamics without x, y: the scaled inputs of the ignored columns are 0, so
+    shifting them changes a prediction only by the shift itself (s' = s + Δ, Δ blind to them)."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(200, 6, generator=g)
+    y = x[:, :4] + 0.1 * torch.sin(x[:, :4] + x[:, 4:5])
+    members = Ensemble(6, 4, EnsembleConfig(hidden=(16, 16), adam_steps=30, members=2),
+                       ignore_inputs=(0, 1)).fit(x, y)
+    assert members.x_scaler.ignore == (0, 1)
+    assert not members.x_scaler.transform(x)[:, :2].any()
+    shift = torch.zeros_like(x)
+    shift[:, :2] = 3.0
+    moved = members.predict_all(x + shift) - members.predict_all(x)
+    torch.testing.assert_close(moved, shift[:, :4].expand(2, -1, -1), atol=1e-5, rtol=0)
+    again = type(members.x_scaler).from_state_dict(members.x_scaler.state_dict())
+    assert again.ignore == (0, 1)
+    full = Ensemble(6, 4, EnsembleConfig(hidden=(16, 16), adam_steps=30, members=2)).fit(x, y)
+    assert not torch.allclose(full.predict_all(x + shift) - full.predict_all(x),
+                              shift[:, :4].expand(2, -1, -1), atol=1e-3)

@@ -90,6 +90,10 @@ class TaskSpec:
     reward_dims: tuple[int, ...] = ()
     """The observation dimensions the reward's main term reads from s' (the forward velocity;
     differential drive: x, y; v5: the x position), for the models' per-dimension checks."""
+    position_dims: tuple[int, ...] = ()
+    """The centre-of-mass position coordinates that ME-TRPO's own code hides from its dynamics
+    network (its ``ignore_xy_input``: Swimmer, Snake, Ant x and y; ``ignore_x_input``: Half
+    Cheetah x); empty where it hides none."""
 
 
 def _layout(*parts: tuple[str, int]) -> dict[str, slice]:
@@ -280,6 +284,7 @@ def _swim(name: str, n_links: int, sign: float) -> TaskSpec:
         reward_fn=partial(com_velocity_reward, vel_index=vel, ctrl_cost=0.005, sign=sign),
         done_fn=never_done,
         reward_dims=(vel,),
+        position_dims=(0, 1),
         description=f"{n_links}-link swimmer; r = {word}s'[{vel}] (comvel_x) - 0.005 sum(a^2);"
         " never done.",
     )
@@ -295,6 +300,7 @@ def _half_cheetah() -> TaskSpec:
         reward_fn=partial(com_velocity_reward, vel_index=9, ctrl_cost=0.05, clip=10.0),
         done_fn=never_done,
         reward_dims=(9,),
+        position_dims=(0,),
         description="r = clip(s'[9] (comvel_x) - 0.05 sum(a^2), -10, 10); never done.",
     )
 
@@ -327,6 +333,7 @@ def _ant(name: str, sign: float) -> TaskSpec:
         ),
         done_fn=ant_done,
         reward_dims=(15,),
+        position_dims=(0, 1),
         description=f"r = {word}s'[15] (comvel_x) - 0.005 sum(a^2) + 0.05; done when s'[2]"
         " (com_z) is outside [0.2, 1.0] or s' is not finite.",
     )
