@@ -47,3 +47,11 @@ def check_choice(name: str, value, choices: Iterable, where: str = ""):
     maybe = f" Did you mean {hint[0]!r}?" if hint else ""
     raise ValueError(f"{where}unknown {name} {value!r}: choose one of "
                      f"{', '.join(str(c) for c in choices)}.{maybe}")
+
+
+def as_float(value) -> float:
+    """``float(value)``, or NaN for what is not a number (an empty CSV cell, None)."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return float("nan")

@@ -31,6 +31,7 @@ import textwrap
 import traceback
 from pathlib import Path
 
+from .checks import as_float
 from .profiles import PROFILES
 
 #: Command-line words for the JSON-like constants (``--option sample_noise=false``).
@@ -89,7 +90,7 @@ def _run(args) -> int:
     rows = read_metrics(folder / "metrics.csv")
     print(f"{'iter':>4} {'real_steps':>10} {'return':>10} {'± std':>8}")
     for row in rows:
-        ret, std = _num(row["eval_return_mean"]), _num(row.get("eval_return_std"))
+        ret, std = as_float(row["eval_return_mean"]), as_float(row.get("eval_return_std"))
         print(f"{row['iteration']:>4} {row['real_steps']:>10} {ret:>10.2f} {std:>8.2f}")
     print(f"results: {folder}\ncurve:   {_curve(folder)}")
     return 0
@@ -131,13 +132,6 @@ def _curve(folder: Path) -> str:
         what = f"no column {err.args[0]!r}" if isinstance(err, KeyError) else _one_line(err)
         return f"not drawn ({folder / 'metrics.csv'}: {what})"
     return str(curve)
-
-
-def _num(value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return float("nan")
 
 
 def _sweep(args) -> int:

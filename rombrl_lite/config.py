@@ -89,7 +89,6 @@ METHOD_SPECS: dict[str, MethodSpec] = {
 }
 METHODS = tuple(METHOD_SPECS)
 MODEL_FREE = tuple(m for m, s in METHOD_SPECS.items() if s.dynamics is None)
-MODEL_BASED = tuple(m for m in METHODS if m not in MODEL_FREE)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -147,7 +146,7 @@ class EnvOptions:
     """Goal switching only: add the paper's terminal penalty −5000·‖p_T − goal‖² at step T. The
     original code never applies it; default off."""
 
-    def task_kwargs(self, task: str) -> dict[str, Any]:
+    def task_kwargs(self) -> dict[str, Any]:
         return {"terminal_penalty": True} if self.terminal_penalty else {}
 
 
@@ -366,10 +365,10 @@ PROFILE_SETTINGS: dict[str, dict[str, Any]] = {
 #: The behaviour of this package before the original code's remaining rules became the defaults
 #: (2026-12-21; docs/method.md §9): the simulated batch not refilled, the TRPO baseline fitted
 #: on the batch it scores, the policy scoring stopped at the done rule, torch's policy
-#: initialisation, zero dynamics biases, λ starting at 1. The committed quick results were made so, and the quick profile keeps these values (for
-#: every method) until quick is re-decided from the ablations (docs/results.md §11); smoke and
-#: paper run the original's rules. A stored config.json that lacks one of these fields was made
-#: with this value (:func:`added_since`).
+#: initialisation, zero dynamics biases, λ starting at 1. The committed quick results were made
+#: so, and the quick profile keeps these values (for every method) until quick is re-decided
+#: from the ablations (docs/results.md §11); smoke and paper run the original's rules. A stored
+#: config.json that lacks one of these fields was made with this value (:func:`added_since`).
 BEFORE_ORIGINAL_RULES: dict[str, Any] = dict(
     sim_refill=False, baseline_fit="this_batch", scoring_stops_at_done=True, policy_init="torch",
     bias_init="zero", lambda_init=1.0)
@@ -772,7 +771,7 @@ def diff_dicts(old: Any, new: Any, prefix: str = "") -> list[tuple[str, Any, Any
 
 __all__ = [
     "BNNConfig", "Budget", "EnsembleConfig", "EnvOptions", "ExperimentConfig", "METHODS",
-    "METHOD_SPECS", "MODEL_BASED", "MODEL_FREE", "ModelBasedSettings", "ModelConfig",
+    "METHOD_SPECS", "MODEL_FREE", "ModelBasedSettings", "ModelConfig",
     "ModelFreeSettings", "PAPER_TABLE", "PPOConfig", "PolicyConfig", "PRESETS", "TASK_FACTS",
     "coerce", "option_names", "resolve", "resolved_dict",
 ]

@@ -99,7 +99,7 @@ class RealEnvMethod:
         self.progress = progress
         #: the task's options (horizon, env options): every env of the run is built with them
         self.task_kwargs = dict(horizon=cfg.budget.horizon,
-                                **self.settings.env.task_kwargs(cfg.task))
+                                **self.settings.env.task_kwargs())
         self.task = get_task(cfg.task, **self.task_kwargs)
         self.env = make_env(cfg.task, **self.task_kwargs)
         self.iteration = 0

@@ -68,7 +68,8 @@ class MinMaxScaler:
         self.high = torch.full((dim,), -math.inf)
         self.ignore = tuple(int(i) for i in ignore)
         if any(not 0 <= i < dim for i in self.ignore):
-            raise ValueError(f"MinMaxScaler: ignore {self.ignore} names columns outside 0..{dim - 1}")
+            raise ValueError(f"MinMaxScaler: ignore {self.ignore} names columns outside "
+                             f"0..{dim - 1}")
         #: columns ``transform`` sets to 0 (the centre of the range): a network reading the
         #: scaled inputs cannot see them (ME-TRPO's dynamics inputs without x, y)
         self._keep = None

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import as_float
+
 REFERENCE_NOTE = "authors' curves: rllab envs on MuJoCo 1.31 (compare shape and ordering only)"
 
 #: Our task names -> the task names of reference_curves.csv where they differ.
@@ -319,7 +321,7 @@ def runs_figure(folders: list[str | Path]):
         if len(runs) > 1:
             mean_std_curve(ax, x, returns, f"{name}, mean ± std over seeds {seeds}")
         else:
-            std = np.array([_float(r.get("eval_return_std")) for r in runs[0][1][:n]])
+            std = np.array([as_float(r.get("eval_return_std")) for r in runs[0][1][:n]])
             y = np.asarray(returns[0], dtype=float)
             (line,) = ax.plot(x, y, marker="o", label=f"{name}, seed {seeds[0]} (band: std "
                                                        f"over evaluation episodes)")
@@ -362,8 +364,3 @@ def _plotted_config(folder: Path) -> dict:
     return cfg
 
 
-def _float(value) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return float("nan")

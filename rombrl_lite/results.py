@@ -77,18 +77,18 @@ def save_checkpoint(path: str | Path, state: dict) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
-def load_checkpoint(path: str | Path, what: str = "this run", hint: str | None = None) -> dict:
+def load_checkpoint(path: str | Path, hint: str | None = None) -> dict:
     """Load safely (``weights_only=True``: tensors and plain containers only, no code); a damaged
     file raises :class:`CorruptCheckpoint` and is left in place.
 
     The message says what is wrong in our words, never torch's: torch's text suggests
     ``weights_only=False``, i.e. running whatever code the file holds. ``hint`` replaces the
-    default advice (move the file away to start ``what`` from scratch)."""
+    default advice (move the file away to start this run from scratch)."""
     try:
         return torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:  # noqa: BLE001 - any unpickling failure means the same to the user
-        advice = hint or (f"It was left in place: move it away to start {what} from scratch, or "
-                          f"restore it.")
+        advice = hint or ("It was left in place: move it away to start this run from scratch, "
+                          "or restore it.")
         raise CorruptCheckpoint(f"{path} cannot be read as a checkpoint ({_why(err)}). "
                                 f"{advice}") from None
 

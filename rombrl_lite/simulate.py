@@ -34,11 +34,10 @@ more trajectories from fresh start states, each with its own root-sampled model 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
-
-import math
 
 from .checks import check_choice, check_int
 from .envs import TaskSpec

@@ -216,17 +216,19 @@ def test_options_the_run_does_not_read_are_refused(method, task, options, messag
 @pytest.mark.parametrize("method", METHODS)
 def test_every_option_of_a_method_is_read_into_its_tree(method):
     """option_names(method) is what the method accepts: each option, given (at its resolved
-    value, where the run reads it: fd_step with fvp=finite_difference, on diff_drive), is
+    value, where the run reads it: fd_step with fvp=finite_difference, on diff_drive, whose
+    terminal penalty is an option; dynamics_inputs on Swimmer, which has position inputs), is
     accepted and lands in the recorded tree."""
     for name in option_names(method):
         options = {name: None}
         if name == "fd_step":
             options["fvp"] = "finite_difference"
-        base = resolved_dict(ExperimentConfig("diff_drive", method, "smoke",
+        task = "swimmer" if name == "dynamics_inputs" else "diff_drive"
+        base = resolved_dict(ExperimentConfig(task, method, "smoke",
                                               options={k: v for k, v in options.items()
                                                        if k != name}))
         options[name] = _leaf(base["settings"], name)
-        doc = resolved_dict(ExperimentConfig("diff_drive", method, "smoke", options=options))
+        doc = resolved_dict(ExperimentConfig(task, method, "smoke", options=options))
         assert doc == base, name
 
 

@@ -1,16 +1,16 @@
 """SIMULATE: root sampling, rewards, termination, equality with step-by-step predictions."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from rombrl_lite.bnn import ProbabilisticMLP
 from rombrl_lite.envs import get_task
+from rombrl_lite.envs.tasks import never_done
 from rombrl_lite.models import MinMaxScaler, SampledModels
 from rombrl_lite.policies import make_policy
-import dataclasses
-
-from rombrl_lite.envs.tasks import never_done
 from rombrl_lite.simulate import draw_models, model_returns, simulate, simulate_steps
 
 
