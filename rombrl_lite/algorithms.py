@@ -205,9 +205,10 @@ class ModelBased(RealEnvMethod):
                                      b.horizon, steps, s.sim_refill, s.root_sampling,
                                      generator=self.generator, balanced=s.balanced,
                                      sample_noise=s.sample_noise)
-                states = sim.batch.next_obs[sim.batch.mask]
-                outside.append(calibration.out_of_range(models, states))
-                per_dim.append(calibration.out_of_range_per_dim(models, states))
+                any_dim, each_dim = calibration.out_of_range_fractions(
+                    models, sim.batch.next_obs[sim.batch.mask])
+                outside.append(any_dim)
+                per_dim.append(each_dim)
                 ended.append(float(sim.ended.float().mean()))
                 episodes.append(sim.batch.n_episodes)
             with timer("trpo"):

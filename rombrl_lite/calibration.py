@@ -109,20 +109,17 @@ def out_of_range(models: SampledModels, states: torch.Tensor, scaled: float = 20
     """Fraction of ``states`` [n, obs] outside [−scaled, scaled] in some dimension, in the input
     scaler's units (the data seen so far span [−10, 10]): 20 = farther than twice the data
     range's half-width from its centre."""
-    if states.numel() == 0:
-        return math.nan
-    low, high = models.state_bounds(scaled)
-    outside = (states < low) | (states > high)
-    return float(outside.any(-1).float().mean())
+    return out_of_range_fractions(models, states, scaled)[0]
 
 
 @torch.no_grad()
-def out_of_range_per_dim(models: SampledModels, states: torch.Tensor, scaled: float = 20.0
-                         ) -> torch.Tensor:
-    """[obs]: per state coordinate, the fraction of ``states`` [n, obs] outside the range of
-    :func:`out_of_range` (which coordinate the policy search leaves the data in); NaN when
-    there are no states."""
+def out_of_range_fractions(models: SampledModels, states: torch.Tensor, scaled: float = 20.0
+                           ) -> tuple[float, torch.Tensor]:
+    """:func:`out_of_range` and, [obs], the same fraction per state coordinate (which
+    coordinate the policy search leaves the data in), from one comparison; NaN when there are
+    no states."""
     if states.numel() == 0:
-        return torch.full((states.shape[-1],), math.nan)
+        return math.nan, torch.full((states.shape[-1],), math.nan)
     low, high = models.state_bounds(scaled)
-    return ((states < low) | (states > high)).float().mean(0)
+    outside = (states < low) | (states > high)
+    return float(outside.any(-1).float().mean()), outside.float().mean(0)
