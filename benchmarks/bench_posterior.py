@@ -47,8 +47,8 @@ def hopper_data() -> tuple[tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor
     torch.manual_seed(0)
     env = make_env("hopper")
     policy = make_policy("mlp", env.observation_space.shape[0], env.action_space.shape[0])
-    train = collect(env, policy, 100, min_steps=4000, exploration="paper", seed=1)
-    test = collect(env, policy, 100, min_steps=2000, exploration="paper", seed=2)
+    train = collect(env, policy, 100, min_steps=4000, exploration="random_std", seed=1)
+    test = collect(env, policy, 100, min_steps=2000, exploration="random_std", seed=2)
     (x, y), (xt, yt) = transitions(train), transitions(test)
     return (x[:4000], y[:4000]), (xt[:2000], yt[:2000])
 
@@ -104,7 +104,7 @@ def hopper(divide: int) -> dict[str, str]:
 
 
 def toy(divide: int) -> dict[str, str]:
-    from rombrl_lite.envs.toy import TOY_X, toy_data, toy_function, toy_grid
+    from rombrl_lite.toy import TOY_X, toy_data, toy_function, toy_grid
 
     x, y = toy_data()
     grid = toy_grid(600)

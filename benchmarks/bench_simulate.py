@@ -135,9 +135,9 @@ def throughput(rounds: int, thread_counts=(1, 2)) -> dict[str, str]:
 
 def outer_iteration(fit_scale: int, inner_run: int, rollout_dtype: str) -> None:
     """One paper-scale Hopper bnn_mlp outer iteration, parts timed (some scaled)."""
-    from rombrl_lite.algorithms import ModelBased as build
+    from rombrl_lite.algorithms import Timer
     from rombrl_lite.config import ExperimentConfig
-    from rombrl_lite.loop import Timer
+    from rombrl_lite.experiment import make_algorithm as build
     from rombrl_lite.precision import torch_dtype
 
     cfg = ExperimentConfig("hopper", "bnn_mlp", "paper", seed=0)

@@ -34,7 +34,7 @@ out_dir: str | None = None  # None: ../figures (smoke: _build/smoke/figures, git
 results_dir: str | None = None  # None: ../results (smoke: _build/smoke/results, git-ignored)
 
 # %%
-from rombrl_lite.notebooks import notebook_dirs
+from rombrl_lite.figures import notebook_dirs
 from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 
 check_profile(profile)
@@ -69,9 +69,9 @@ from matplotlib.ticker import MaxNLocator
 from rombrl_lite import set_threads
 from rombrl_lite.bnn import BNN, BNNConfig
 from rombrl_lite.ensemble import Ensemble, EnsembleConfig
-from rombrl_lite.envs.toy import TOY_X, toy_data, toy_function, toy_grid
 from rombrl_lite.plotting import save_figure
-from rombrl_lite.results import read_metrics, write_metrics
+from rombrl_lite.results import read_metrics, write_csv
+from rombrl_lite.toy import TOY_X, toy_data, toy_function, toy_grid
 
 set_threads(1)
 _ = torch.manual_seed(seed)  # assigned: the returned Generator's repr stays out of the output
@@ -88,7 +88,7 @@ def say(text: str) -> None:
 # points of a smooth function, with gaps between and room beyond them.
 #
 # $f(x) = \sin(2x + 2.6) + 0.75\,\sin(x)$ observed, without noise, at the seven points
-# $x = 0.5, 1.7, 3.8, 4.8, 5.5, 6.5, 7.8$ (`rombrl_lite.envs.toy`). The plot window
+# $x = 0.5, 1.7, 3.8, 4.8, 5.5, 6.5, 7.8$ (`rombrl_lite.toy`). The plot window
 # $[-2, 10]$ has two gaps inside the data (the widest, $1.7 \to 3.8$) and 2.2-2.5 units beyond
 # it on each side.
 
@@ -340,7 +340,7 @@ for row in summary:
 
 
 # %%
-def write_csv(rows: list[dict], name: str) -> None:
+def write_summary(rows: list[dict], name: str) -> None:
     """The table as out_dir/name (written to a temporary file, then renamed)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -353,7 +353,7 @@ def write_csv(rows: list[dict], name: str) -> None:
     tmp.replace(out / name)
 
 
-write_csv(summary, "01_toy_calibration.csv")
+write_summary(summary, "01_toy_calibration.csv")
 
 # %%
 def calibration_reading() -> str:
@@ -524,10 +524,9 @@ except ImportError:
 # of one core at `quick`.)
 
 # %%
-from rombrl_lite.algorithms import transitions
+from rombrl_lite.algorithms import new_policy, transitions
 from rombrl_lite.config import BEFORE_ORIGINAL_RULES
 from rombrl_lite.envs import get_task, make_env
-from rombrl_lite.loop import new_policy
 from rombrl_lite.results import atomic_write_text
 from rombrl_lite.rollout import collect
 from rombrl_lite.trajectories import split_steps
@@ -551,7 +550,7 @@ def hopper_batches(n: int):
     policy = new_policy("mlp", task, seed, init=kept.get("policy_init", "xavier"))
     out = []
     for it in range(n):
-        batch = collect(env, policy, task.horizon, min_steps=3000, exploration="paper",
+        batch = collect(env, policy, task.horizon, min_steps=3000, exploration="random_std",
                         seed=1000 + it)
         train, held_out = split_steps(batch, 2000, 1000)
         out.append((transitions(train), transitions(held_out)))
@@ -588,7 +587,7 @@ else:
     collapse_rows = [r for prior in ("paper", "original_code")
                      for r in collapse_run(prior, batches)]
     cache.parent.mkdir(parents=True, exist_ok=True)
-    write_metrics(cache, collapse_rows)
+    write_csv(cache, collapse_rows)
     atomic_write_text(cache.parent / "DONE", time.strftime("%Y-%m-%dT%H:%M:%S%z\n"))
 
 # %%

@@ -47,7 +47,7 @@ out_dir: str | None = None  # None: ../figures (smoke: _build/smoke/figures, git
 results_dir: str | None = None  # None: ../results (smoke: _build/smoke/results, git-ignored)
 
 # %%
-from rombrl_lite.notebooks import notebook_dirs
+from rombrl_lite.figures import notebook_dirs
 from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 
 check_profile(profile)
@@ -199,7 +199,7 @@ def constant_policy(action: tuple[float, float], std: float) -> GaussianMLPPolic
 
 # %%
 real_data = collect(make_env("diff_drive"), constant_policy(DATA_COMMAND, ACTION_STD), T,
-                    n_episodes=budget["episodes"], exploration="paper", seed=seed)
+                    n_episodes=budget["episodes"], exploration="random_std", seed=seed)
 flat = real_data.flatten()
 x_real = torch.cat([flat["obs"], flat["actions"]], 1)  # stored actions are the clipped ones
 y_real = flat["next_obs"]

@@ -38,7 +38,7 @@ out_dir: str | None = None  # None: ../figures (smoke: _build/smoke/figures, git
 results_dir: str | None = None  # None: ../results (smoke: _build/smoke/results, git-ignored)
 
 # %%
-from rombrl_lite.notebooks import notebook_dirs
+from rombrl_lite.figures import notebook_dirs
 from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 
 check_profile(profile)
@@ -69,11 +69,12 @@ from gymnasium.wrappers import RescaleAction, TransformObservation
 
 from rombrl_lite import set_threads
 from rombrl_lite.baselines import train_trpo
-from rombrl_lite.config import BEFORE_ORIGINAL_RULES, added_since, diff_dicts
-from rombrl_lite.experiment import write_config
+from rombrl_lite.config import BEFORE_ORIGINAL_RULES
 from rombrl_lite.plotting import mean_std_curve, save_figure
 from rombrl_lite.policies import GaussianLSTMPolicy, GaussianMLPPolicy, gaussian_log_prob, mean_kl
-from rombrl_lite.results import atomic_write_text, read_metrics, write_metrics
+from rombrl_lite.provenance import write_config
+from rombrl_lite.records import added_since, diff_dicts
+from rombrl_lite.results import atomic_write_text, read_metrics, write_csv
 from rombrl_lite.rollout import collect
 from rombrl_lite.trpo import (
     TRPOConfig,
@@ -374,7 +375,7 @@ def trained(task: str, kind: str, seed: int) -> list[dict]:
                                                                          init=policy_init)
     rows = train_trpo(env_fn, policy, cfg=run_trpo, seed=seed, progress=False, **budget)
     write_config(folder, config)  # with its provenance (and the diff of a dirty tree)
-    write_metrics(folder / "metrics.csv", rows)
+    write_csv(folder / "metrics.csv", rows)
     atomic_write_text(done, "")
     return rows
 

@@ -23,7 +23,7 @@
 # RoMBRL's outer loop (docs/method.md §2.2); the arrows say where each line runs below.
 #
 # ```
-# D ← ∅;  π ← a fresh policy                        → by hand: rombrl(cfg)
+# D ← ∅;  π ← a fresh policy                        → by hand: make_algorithm(cfg)
 # for l = 0, 1, …, Outer − 1:                       → "The sweep": experiment.run, every run
 #   1. collect   π + exploration noise on the real  → by hand, step 1: collect_real_data()
 #                env; D ← D ∪ new transitions
@@ -80,7 +80,7 @@ require_claim: bool | None = None  # None: by profile (see "The claim"); True/Fa
 require_fidelity: bool | None = None  # None/False: not asserted; True: ours/authors at least 0.8
 
 # %%
-from rombrl_lite.notebooks import notebook_dirs
+from rombrl_lite.figures import notebook_dirs
 from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 
 check_profile(profile)
@@ -113,11 +113,12 @@ from IPython.display import Markdown, display
 from matplotlib.ticker import LogLocator, NullFormatter
 
 from rombrl_lite import analysis, plotting, set_threads
-from rombrl_lite.algorithms import rombrl
-from rombrl_lite.config import PAPER_TABLE, ExperimentConfig, resolve
-from rombrl_lite.loop import Timer
+from rombrl_lite.algorithms import Timer
+from rombrl_lite.config import ExperimentConfig, resolve
+from rombrl_lite.envs import get_task
+from rombrl_lite.experiment import make_algorithm
 from rombrl_lite.plotting import mean_std_curve, method_label, method_style, save_figure
-from rombrl_lite.results import read_runs, write_table
+from rombrl_lite.results import read_runs, write_csv
 from rombrl_lite.simulate import simulate
 from rombrl_lite.sweep import sweep
 
@@ -161,19 +162,19 @@ def table(header: list[str], rows: list[list]) -> Markdown:
 # shows the same quantities at `quick` size. First, build the algorithm.
 
 # %%
-by_hand = rombrl(ExperimentConfig("hopper", "online_bnn_lstm", "smoke", seed=seeds[0]))
+by_hand = make_algorithm(ExperimentConfig("hopper", "online_bnn_lstm", "smoke", seed=seeds[0]))
 b, d = by_hand.cfg.budget, resolve(by_hand.cfg).dynamics
 print(f"{type(by_hand.dynamics).__name__} dynamics, {type(by_hand.policy).__name__} policy")
 display(table(["T", "real steps / iteration (train + held out)", "Outer", "Samples", "Inner",
                "dynamics net", "Adam / burn-in / thinning x k"],
-              [[b.horizon, f"{b.rollout} + {b.holdout}", b.outer, b.samples, b.inner,
+              [[b.horizon, f"{b.transitions} + {b.holdout}", b.outer, b.sim_steps, b.inner,
                 "x".join(map(str, d.hidden)),
                 f"{d.adam_steps} / {d.burn_in} / {d.thinning} x {d.num_samples}"]]))
 
 # %% [markdown]
 # **Step 1, collect.** Whole episodes with the original code's exploration noise
 # $a = \mathrm{clip}(\mu(h, s) + \sigma\varepsilon)$, $\sigma = 3\,U(0, 1)$ (docs/method.md §4.5):
-# the first `rollout` transitions become training data $D$, the next `holdout` transitions are
+# the first `transitions` become training data $D$, the next `holdout` transitions are
 # held out to check the model.
 
 # %%
@@ -269,10 +270,10 @@ def budget_row(task: str) -> list:
     cfg = ExperimentConfig(task, "online_bnn_mlp", profile)
     b, d = cfg.budget, resolve(cfg).dynamics
     mf = ExperimentConfig(task, "trpo", profile).budget
-    return [task, b.horizon, f"{d.scale:g}", f"{b.rollout} + {b.holdout}", b.outer, b.samples,
+    return [task, b.horizon, f"{d.scale:g}", f"{b.transitions} + {b.holdout}", b.outer, b.sim_steps,
             b.inner, "x".join(map(str, d.hidden)),
             f"{d.adam_steps} / {d.burn_in} / {d.thinning} x {d.num_samples}",
-            f"{mf.outer} x {mf.rollout}"]
+            f"{mf.outer} x {mf.transitions}"]
 
 
 display(table(["task", "T", "scale", "real / iteration (train + held out)", "Outer", "Samples",
@@ -380,7 +381,7 @@ for ax, task in zip(axes, tasks, strict=True):
     if lowest is not None:
         ax.annotate(f"y axis cut: the first iterations reach {lowest:,.0f}", (0.98, 0.02),
                     xycoords="axes fraction", ha="right", fontsize=7, color="0.4")
-    ax.set(title=f"{task} (T = {PAPER_TABLE.get(task, (0,))[0]})", ylabel="evaluation return",
+    ax.set(title=f"{task} (T = {get_task(task).horizon})", ylabel="evaluation return",
            xlabel="real training transitions")
     ax.grid(alpha=0.3)
 fig.suptitle(f"Model-based methods: profile {profile}, seeds {seeds}", fontsize=11)
@@ -422,7 +423,7 @@ print(f"our ME-TRPO last of the three on {len(me_last)} of {len(tasks)} tasks "
 fidelity = [r | {"ours": round(r["ours"], 1), "ours_std": round(r["ours_std"], 1),
                  "ratio": round(r["ours"] / r["authors"], 2) if r["authors"] else math.nan}
             for r in reference.values()]
-write_table(Path(out_dir) / "04_fidelity.csv", fidelity)
+write_csv(Path(out_dir) / "04_fidelity.csv", fidelity)
 cell = {(r["task"], r["method"]): f"{r['ours']} ± {r['ours_std']} / {r['authors']} = "
         f"**{r['ratio']}**" for r in fidelity}
 display(table(["task (training transitions; all real steps)"] + [label(m) for m in MB],
@@ -465,7 +466,7 @@ for task in tasks:
             k: round(float(np.nanmean([r[k] for r in final])), 3) for k in (
                 "ev1_mean", "ev1_reward", "err_h1", "err_h10", "spread_ratio_h1",
                 "spread_ratio_h10", "sim_out_of_range")})
-write_table(Path(out_dir) / "04_calibration.csv", calib)  # every column, last iteration
+write_csv(Path(out_dir) / "04_calibration.csv", calib)  # every column, last iteration
 
 
 def span(rows: list[dict], column: str, bnn: bool) -> str:
@@ -520,11 +521,10 @@ print(f"the BNN's 1-step ratio below the ensemble's on {len(below)} of {len(task
 # wider, docs/method.md §3.6), the thinning, the step size. (Cached in `results_dir`.)
 
 # %%
-from rombrl_lite.algorithms import transitions
+from rombrl_lite.algorithms import new_policy, transitions
 from rombrl_lite.bnn import BNN
 from rombrl_lite.calibration import calibration_metrics
-from rombrl_lite.envs import get_task, make_env
-from rombrl_lite.loop import new_policy
+from rombrl_lite.envs import make_env
 from rombrl_lite.results import read_metrics
 from rombrl_lite.rollout import collect
 from rombrl_lite.trajectories import split_steps
@@ -538,7 +538,7 @@ def spread_experiment() -> list[dict]:
     n_train = by_profile(profile, smoke=200, quick=8000, paper=8000)
     settings = resolve(ExperimentConfig("hopper", "online_bnn_mlp", profile))
     batch = collect(env, new_policy("mlp", task, 0, init=settings.policy.policy_init), 100,
-                    min_steps=n_train + 1000, exploration="paper", seed=7)
+                    min_steps=n_train + 1000, exploration="random_std", seed=7)
     train, held = split_steps(batch, n_train, 1000)
     base = settings.dynamics
     rows = []
@@ -554,7 +554,7 @@ def spread_experiment() -> list[dict]:
 cache = Path(results_dir) / f"04_spread-{profile}" / "spread.csv"
 if not cache.exists():
     cache.parent.mkdir(parents=True, exist_ok=True)
-    write_table(cache, spread_experiment())
+    write_csv(cache, spread_experiment())
 spread_rows = read_metrics(cache)
 display(table(["variant", "EV", "EV reward dim.", "spread/err 1 step", "spread/err 10 steps"],
               [list(r.values()) for r in spread_rows]))
@@ -647,7 +647,7 @@ for task in tasks:
                    "S_mb": ours["S_mb"]} | {f"{k}_{n}": v[n] for k, v in (
                        ("ours", ours), ("ours_batch", batch), ("authors", authors))
                        for n in ("mf", "S_mf", "kind", "ratio", "holds")})
-write_table(Path(out_dir) / "04_sample_complexity.csv", claims)
+write_csv(Path(out_dir) / "04_sample_complexity.csv", claims)
 
 
 def claim_cell(c: dict, source: str) -> str:
@@ -822,7 +822,7 @@ for (task, method), group in runs.items():
                         final_return_std=round(analysis.seed_std(final), 2),
                         train_transitions=group[0][-1]["train_transitions"],
                         real_steps=round(float(np.mean([r[-1]["real_steps"] for r in group])))))
-write_table(Path(out_dir) / "04_summary.csv", summary)
+write_csv(Path(out_dir) / "04_summary.csv", summary)
 cells = {(r["task"], r["method"]): f"{r['final_return_mean']:.1f} ± {r['final_return_std']:.1f}"
          for r in summary}
 display(table(["task (training transitions: model-based / model-free)"]

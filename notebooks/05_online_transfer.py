@@ -37,7 +37,7 @@ workers: int | None = None  # None: one single-thread worker per core
 backend: str = "pool"  # "pool" (local processes), "serial" or "ray" (then absolute results_dir)
 
 # %%
-from rombrl_lite.notebooks import notebook_dirs
+from rombrl_lite.figures import notebook_dirs
 from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 
 check_profile(profile)
@@ -84,10 +84,8 @@ from rombrl_lite import analysis, plotting, set_threads
 from rombrl_lite.bnn import BNN, BNNConfig
 from rombrl_lite.config import ExperimentConfig
 from rombrl_lite.envs.tasks import DIFF_DRIVE_GOALS
-from rombrl_lite.envs.toy import toy_function
 from rombrl_lite.experiment import make_algorithm
 from rombrl_lite.online import online_potential
-from rombrl_lite.paths import policy_paths, real_path
 from rombrl_lite.plotting import (
     mean_std_curve,
     method_label,
@@ -95,8 +93,10 @@ from rombrl_lite.plotting import (
     reference_points,
     save_figure,
 )
-from rombrl_lite.results import load_checkpoint, read_metrics, write_table
+from rombrl_lite.policy_paths import policy_paths, real_path
+from rombrl_lite.results import load_checkpoint, read_metrics, write_csv
 from rombrl_lite.sweep import sweep
+from rombrl_lite.toy import toy_function
 from rombrl_lite.trpo import flat_grad
 
 set_threads(1)
@@ -287,7 +287,7 @@ for (name, method, update, seed), folder in zip(plan, targets, strict=True):
     returns = np.array([r["eval_return_mean"] for r in rows], dtype=float)
     assert np.isfinite(returns).all(), folder
     assert rows[0]["train_transitions"] == config(TRANSFERS[name][1], method, update,
-                                                  seed).budget.rollout, \
+                                                  seed).budget.transitions, \
         f"{folder}: the target's x-axis must count its own transitions only"
     runs.setdefault((name, method, update), []).append(rows)
 print(f"mean wall s per run: {np.mean(wall):.0f} (one thread); sum {sum(wall) / 60:.1f} "
@@ -327,7 +327,7 @@ for name in transfers:
         diff, se, verdicts[name, method] = analysis.compare(*finals)
         adaptation.append(row | {"at": float(x[-1]), "online_minus_offline": round(diff, 1),
                                  "se": round(se, 1), "verdict": verdicts[name, method]})
-write_table(Path(out_dir) / "05_adaptation.csv", adaptation)
+write_csv(Path(out_dir) / "05_adaptation.csv", adaptation)
 for name in transfers:
     mine = [r for r in adaptation if r["transfer"] == name]
     print(f"{name}: first iteration at the authors' online level, offline / online: " + ", ".join(

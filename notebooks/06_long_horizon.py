@@ -51,7 +51,7 @@ workers: int | None = None  # None: one single-thread worker per core
 backend: str = "pool"  # "pool" (local processes), "serial" or "ray" (then absolute results_dir)
 
 # %%
-from rombrl_lite.notebooks import notebook_dirs
+from rombrl_lite.figures import notebook_dirs
 from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 
 check_profile(profile)

@@ -1,18 +1,21 @@
-"""RoMBRL and ME-TRPO: the model-based outer loop of the paper (docs/method.md §2-§5).
+"""RoMBRL and ME-TRPO: the model-based outer loop of the paper (docs/method.md §2-§5), its
+settings (:class:`ModelBasedSettings`), and what every method's loop shares with the model-free
+baselines (:class:`RealEnvMethod`: the real env, its fixed-seed evaluation, the step counters,
+named random streams, phase timers).
 
 One call of :meth:`ModelBased.iterate` is one outer iteration l of the paper's Algorithm 2
 (RoMBRL: SGHMC posterior samples; ``bnn_lstm`` with the history-based LSTM policy, ``bnn_mlp``
 with the MLP) or Algorithm 1 (ME-TRPO: an ensemble of 5 networks, ``me_trpo``); the ``online_*``
 methods replace the refit of step 2 by the online posterior update (docs/method.md §5):
 
-1. **collect** ``budget.rollout`` real training transitions, then ``budget.holdout`` held-out
+1. **collect** ``budget.transitions`` real training transitions, then ``budget.holdout`` held-out
    ones, as whole episodes with the original code's exploration a = clip(μ(h, s) + σ·ε),
    σ = 3·U(0, 1) (iteration 0: the untrained policy); D ← D ∪ new training transitions;
 2. **fit** the dynamics posterior p(θ | D), warm-started (BNN: SGHMC, k = 20 samples tempered by
    ``scale``; ensemble: Adam); check it on the held-out episodes (NLL, explained variance,
    H-step error, spread/error: :mod:`rombrl_lite.calibration`);
 3. **optimise the policy** on the models: up to ``budget.inner`` TRPO iterations, each on
-   ``budget.samples · samples_multiplier`` simulated steps from real initial states, a model
+   ``budget.sim_steps · samples_multiplier`` simulated steps from real initial states, a model
    drawn at the root of every trajectory (:func:`~rombrl_lite.simulate.simulate`); every
    ``score_every`` iterations the policy is scored by its mean model return over all k models
    from ``scoring_starts`` fixed real start states; early stopped; the best scored policy
@@ -32,37 +35,202 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from . import calibration
-from .bnn import BNN, StackedRegressor
-from .config import ExperimentConfig, ModelBasedSettings
-from .ensemble import Ensemble
-from .loop import (
-    COLLECT,
-    MODEL,
-    POLICY,
-    SIM,
-    VAL_STARTS,
-    RealEnvMethod,
-    Timer,
-    metrics_row,
-    new_policy,
-)
+from .bnn import BNN, BNNConfig, StackedRegressor
+from .checks import check_choice, check_int, is_number
+from .ensemble import Ensemble, EnsembleConfig
+from .envs import EnvOptions, get_task, make_env
 from .models import SampledModels
-from .online import COMPACT, fit_online
-from .precision import torch_dtype
-from .rollout import collect
-from .simulate import model_returns, simulate_steps
+from .online import COMPACT, data_log_likelihood, fit_online
+from .policies import Policy, PolicyConfig, make_policy
+from .precision import ROLLOUT_DTYPES, torch_dtype
+from .results import metrics_row
+from .rollout import NOISE_SCALE, collect, evaluate
+from .simulate import (
+    BALANCED,
+    PAPER_ROOT_SAMPLING,
+    ROOT_SAMPLING,
+    model_returns,
+    simulate_steps,
+)
 from .trajectories import Trajectories, split_steps
-from .transfer import check_source, source_state
-from .trpo import LinearFeatureBaseline, update
+from .trpo import LinearFeatureBaseline, TRPOConfig, update
+
+if TYPE_CHECKING:  # type names only: config.py imports this module
+    from .config import ExperimentConfig
+
+#: What the dynamics network reads (:attr:`ModelBasedSettings.dynamics_inputs`).
+DYNAMICS_INPUTS = ("full", "no_position")
 
 
+@dataclass(frozen=True)
+class ModelBasedSettings:
+    """Everything a model-based run (RoMBRL, ME-TRPO; offline or online) is configured by.
+
+    The loop's own fields come first; the nested configs follow (docs/method.md §2-§5).
+    """
+
+    dynamics: BNNConfig | EnsembleConfig
+    """The dynamics posterior: the BNN's SGHMC schedule or the ensemble's Adam training."""
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    trpo: TRPOConfig = field(default_factory=TRPOConfig)
+    env: EnvOptions = field(default_factory=EnvOptions)
+    online: bool = field(default=False, metadata={"derived": True})
+    """Set by the method name (``online_*``): the online posterior update (docs/method.md §5)
+    from the previous samples on 100 old + 100 new rows per minibatch, instead of a refit."""
+    root_sampling: str = PAPER_ROOT_SAMPLING
+    """Model choice in simulation: "per_trajectory" (paper, Algorithm 2), "per_batch" (the
+    original code: one model per TRPO batch), "per_step" (no fixed MDP; for contrast)."""
+    balanced: bool = BALANCED
+    """Root sampling deals the n trajectories out evenly over the k models (each trajectory's
+    model still uniform; keeps the batched forward dense) or, False, draws each i.i.d. (the
+    literal Algorithm 2). See :func:`~rombrl_lite.simulate.draw_models`."""
+    sample_noise: bool = False
+    """Add the models' learned noise N(0, Q) in simulation. Paper code: no."""
+    sim_refill: bool = True
+    """Each TRPO batch holds at least Samples valid simulated steps: trajectories that the
+    task's done rule (Ant) or a diverging model ends early are made up by more from fresh start
+    states (the original code's sampler; :func:`~rombrl_lite.simulate.simulate_steps`). False:
+    exactly Samples / T trajectories however early they end (this package before 2026-12-21).
+    Only terminating tasks see a difference."""
+    dynamics_inputs: str = "full"
+    """What the dynamics network reads: "full" (all of [s, a], RoMBRL's code) or "no_position"
+    (without the centre-of-mass position, as ME-TRPO's own code: x, y on Swimmer, Snake and Ant,
+    x on Half Cheetah; TaskSpec.position_dims). The residual s' = s + Δ keeps the position."""
+    scoring_stops_at_done: bool = False
+    """Policy scoring on the models ends a trajectory at the task's done rule. The original
+    code's scoring ignores it and scores all T steps (False, the default); True: this package
+    before 2026-12-21. Only terminating tasks (Ant, Backward Ant) see a difference."""
+    rollout_dtype: str = "float32"
+    """Weights of the models in simulation and policy scoring: "float32", "bfloat16" (faster
+    rollouts and scoring of 20 2x1024 models on a CPU with bf16 units, at bf16's ~3
+    significant digits in Δ) or "auto" (bfloat16 where the CPU has bf16 units; the paper
+    profile's default). "auto" and "bfloat16" also store the TRPO batches' weights in the
+    layout their few rows per model run fastest in (SampledModels.to, out_major); "float32"
+    keeps the layout of the runs made before 2026-12-21. rombrl_lite.precision. Not in the
+    paper (a speed option)."""
+    noise_scale: float = NOISE_SCALE
+    """Real-env exploration σ = noise_scale·U(0, 1) around the policy mean, redrawn every step.
+    Code: 3."""
+    scoring_starts: int = 200
+    """Size of the fixed set of real start states the policy is scored from on the models (the
+    original code's policy "validation": 200 starts; Swimmer 100, Snake 500). Cost:
+    k·scoring_starts·T simulated steps per scoring."""
+    score_every: int = 5
+    """TRPO iterations between scorings of the policy on the models. Code: 5."""
+    patience: int = 25
+    """Stop the policy search when the last improvement of the model score is more than
+    ``patience`` TRPO iterations ago and the current score is more than ``patience_tolerance``
+    below the best. Code: 25."""
+    patience_tolerance: float = 1.0
+    """See ``patience`` (the code's tolerance, in return units). Code: 1.0."""
+    reset_non_increasing: int = 100
+    """Re-initialise the policy (weights and std) when the real evaluation return has not
+    improved on its best for this many outer iterations (the original code: 100; Swimmer 5)."""
+    transfer_from: str | None = None
+    """A finished run's folder: start from its real data and dynamics model with a fresh
+    policy (the transfer protocol of docs/method.md §7, :mod:`rombrl_lite.transfer`)."""
+    def __post_init__(self) -> None:
+        check_choice("root_sampling", self.root_sampling, ROOT_SAMPLING)
+        check_choice("dynamics_inputs", self.dynamics_inputs, DYNAMICS_INPUTS)
+        check_choice("rollout_dtype", self.rollout_dtype, ROLLOUT_DTYPES)
+        for name in ("score_every", "patience", "scoring_starts", "reset_non_increasing"):
+            check_int(name, getattr(self, name))
+        for name in ("noise_scale", "patience_tolerance"):
+            value = getattr(self, name)
+            if not (is_number(value) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+
+
+# ---------------------------------------------------------------------------------------------
+# what every method's outer loop shares (the model-free baselines too)
+# ---------------------------------------------------------------------------------------------
+# Named random streams: every seed is derived from (cfg.seed, stream, iteration).
+COLLECT, EVAL, SCORING_STARTS, POLICY, MODEL, SIM = range(6)
+
+
+def derive_seed(seed: int, stream: int, iteration: int = 0) -> int:
+    """A 31-bit seed for one use, independent across (seed, stream, iteration)."""
+    return int(np.random.SeedSequence([seed, stream, iteration]).generate_state(1)[0] >> 1)
+
+
+class Timer:
+    """Seconds per named phase: ``with timer("fit"): ...`` adds to ``timer.seconds["fit_s"]``."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+
+    @contextmanager
+    def __call__(self, phase: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[f"{phase}_s"] += time.perf_counter() - start
+
+
+def new_policy(kind: str, task, seed: int, **kwargs) -> Policy:
+    """A policy initialised from its own seed, leaving torch's global RNG untouched."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        return make_policy(kind, task.obs_dim, task.act_dim, **kwargs)
+
+
+class RealEnvMethod:
+    """The real environment, the fixed-seed evaluation and the step counters of a method.
+
+    ``settings`` is the run's resolved settings tree (:func:`rombrl_lite.config.resolve`: the
+    driver resolves it once); ``progress`` shows inner progress bars (model fits, policy
+    searches)."""
+
+    def __init__(self, cfg: ExperimentConfig, settings: Any, progress: bool = False) -> None:
+        self.cfg, self.settings = cfg, settings
+        self.progress = progress
+        #: the task's options (horizon, env options): every env of the run is built with them
+        self.task_kwargs = dict(horizon=cfg.budget.horizon,
+                                **self.settings.env.task_kwargs())
+        self.task = get_task(cfg.task, **self.task_kwargs)
+        self.env = make_env(cfg.task, **self.task_kwargs)
+        self.iteration = 0
+        self.real_steps = 0
+        self.train_transitions = 0
+
+    def seed_for(self, stream: int, iteration: int = 0) -> int:
+        return derive_seed(self.cfg.seed, stream, iteration)
+
+    def evaluate(self, policy) -> dict[str, float]:
+        """Step 4: :func:`~rombrl_lite.rollout.evaluate` on ``eval_episodes`` real episodes,
+        the same start states at every iteration (a fixed seed); counts the steps in
+        ``real_steps``."""
+        stats = evaluate(self.env, policy, self.cfg.budget.horizon, self.cfg.eval_episodes,
+                         seed=self.seed_for(EVAL))
+        self.real_steps += stats.pop("steps")
+        return stats
+
+    def counters(self) -> dict[str, int]:
+        return {"iteration": self.iteration, "real_steps": self.real_steps,
+                "train_transitions": self.train_transitions}
+
+    def load_counters(self, state: dict[str, Any]) -> None:
+        self.iteration, self.real_steps = int(state["iteration"]), int(state["real_steps"])
+        self.train_transitions = int(state["train_transitions"])
+
+
+# ---------------------------------------------------------------------------------------------
+# RoMBRL and ME-TRPO
+# ---------------------------------------------------------------------------------------------
 class ModelBased(RealEnvMethod):
     """The outer loop for ``bnn_lstm``, ``bnn_mlp``, ``me_trpo`` and their ``online_*`` variants.
 
@@ -71,14 +239,17 @@ class ModelBased(RealEnvMethod):
     depends only on the chain's position, i.e. the network, and they are not). Of the samples
     the next online fit needs only their log-likelihoods of the data: a compacted checkpoint
     (``rombrl-lite compact``) keeps those instead (``self.models_loglik``), and resumes the same.
+    ``source``: a transfer source's data and model (:meth:`transfer_state` of its checkpoint,
+    loaded by the driver, :func:`rombrl_lite.experiment.make_algorithm`), kept instead of a
+    fresh start; the policy is this run's own.
     """
 
     settings: ModelBasedSettings
 
-    def __init__(self, cfg: ExperimentConfig, settings: ModelBasedSettings | None = None,
-                 progress: bool = False) -> None:
+    def __init__(self, cfg: ExperimentConfig, settings: ModelBasedSettings,
+                 progress: bool = False, source: dict[str, Any] | None = None) -> None:
         super().__init__(cfg, settings, progress)
-        if not isinstance(self.settings, ModelBasedSettings):
+        if not isinstance(settings, ModelBasedSettings):
             raise ValueError(f"method {cfg.method!r} is not model-based")
         s, task = self.settings, self.task
         self.policy = self._fresh_policy(0)
@@ -91,7 +262,7 @@ class ModelBased(RealEnvMethod):
         self.baseline = LinearFeatureBaseline.for_run(s.trpo)  # None: one per batch
         # The fixed start states the policy is scored from: real initial states of seeded
         # resets (no steps taken).
-        rng = np.random.default_rng(self.seed_for(VAL_STARTS))
+        rng = np.random.default_rng(self.seed_for(SCORING_STARTS))
         self.scoring_starts = torch.as_tensor(np.stack([
             self.env.reset(seed=int(x))[0]
             for x in rng.integers(0, 2**31 - 1, size=s.scoring_starts)]), dtype=torch.float32)
@@ -105,9 +276,8 @@ class ModelBased(RealEnvMethod):
         self.models_loglik: torch.Tensor | None = None
         # The re-initialisation rule: best real return so far, iterations since it improved.
         self.best_real, self.non_increasing, self.policy_resets = -math.inf, 0, 0
-        if s.transfer_from is not None:  # keep the source's data and model, not its policy
-            check_source(cfg, s)
-            self.take_data_and_model(source_state(s.transfer_from))
+        if source is not None:  # a transfer: keep the source's data and model, not its policy
+            self.take_data_and_model(source)
 
     def _fresh_policy(self, resets: int):
         s = self.settings
@@ -142,16 +312,16 @@ class ModelBased(RealEnvMethod):
 
     def collect_real_data(self) -> tuple[Trajectories | None, float]:
         """Step 1: whole episodes with the original code's exploration noise until
-        ``rollout + holdout`` transitions are in; in time order the first ``rollout`` are
+        ``transitions + holdout`` transitions are in; in time order the first ``transitions`` are
         training data, the next ``holdout`` held out, the rest of the last episode dropped (as
         the original code does; every step counts in ``real_steps``). Returns the held-out
         episodes (None when ``holdout`` is 0) and the mean return of the new episodes."""
         b = self.cfg.budget
-        batch = collect(self.env, self.policy, b.horizon, min_steps=b.rollout + b.holdout,
-                        exploration="paper", seed=self.seed_for(COLLECT, self.iteration),
+        batch = collect(self.env, self.policy, b.horizon, min_steps=b.transitions + b.holdout,
+                        exploration="random_std", seed=self.seed_for(COLLECT, self.iteration),
                         noise_scale=self.settings.noise_scale)
         self.real_steps += batch.n_steps
-        train, holdout_episodes = split_steps(batch, b.rollout, b.holdout)
+        train, holdout_episodes = split_steps(batch, b.transitions, b.holdout)
         self.train_transitions += train.n_steps
         x, y = transitions(train)
         self.n_old = self.x.shape[0]
@@ -194,7 +364,7 @@ class ModelBased(RealEnvMethod):
         s, b = self.settings, self.cfg.budget
         if self.non_increasing >= s.reset_non_increasing:
             self.reset_policy()
-        steps = b.samples * self.cfg.samples_multiplier
+        steps = b.sim_steps * self.cfg.samples_multiplier
         self.policy.reset_std()
         best, best_at, best_policy, it = -math.inf, 0, None, 0
         outside, per_dim, ended, episodes = [], [], [], []
@@ -283,6 +453,29 @@ class ModelBased(RealEnvMethod):
             self.baseline.load_state_dict(state["baseline"])
         self.take_data_and_model(state)
 
+    @staticmethod
+    def compact_state(state: dict[str, Any]) -> dict[str, Any] | None:
+        """A :meth:`state_dict` with its posterior samples (or members) replaced by their
+        log-likelihoods of the data, all the next online fit reads of them
+        (:func:`~rombrl_lite.online.data_log_likelihood`; a paper-size BNN's 20 samples: 91-94 MB
+        -> 6-7 MB); None when it holds no samples (offline runs) or is compact already."""
+        models = state.get("models")
+        if models is None or (isinstance(models, dict) and COMPACT in models):
+            return None
+        data = state["data"]
+        loglik = data_log_likelihood(SampledModels.from_state_dict(models), data["x"], data["y"])
+        return {**state, "models": {COMPACT: loglik}}
+
+    @staticmethod
+    def transfer_state(state: dict[str, Any]) -> dict[str, Any]:
+        """What a transfer target takes of a source run's :meth:`state_dict`: the dynamics chain
+        (or members), the real data, the posterior samples. KeyError naming a missing entry."""
+        missing = [k for k in ("x", "y", "starts") if k not in state["data"]]
+        if missing:
+            raise KeyError(f"data.{missing[0]}")
+        return {"dynamics": state["dynamics"], "data": state["data"],
+                "models": state.get("models")}
+
     def take_data_and_model(self, state: dict[str, Any]) -> None:
         """Take the dynamics chain (or members), the real data and (if present) the posterior
         samples of a :meth:`state_dict` (or, from a compacted checkpoint, their
@@ -303,24 +496,3 @@ def transitions(batch: Trajectories) -> tuple[torch.Tensor, torch.Tensor]:
     """Valid steps as dynamics data: x = [s, a] (the executed, clipped action), y = s'."""
     flat = batch.flatten()
     return torch.cat([flat["obs"], flat["actions"]], 1), flat["next_obs"]
-
-
-def _named(cfg: ExperimentConfig, entry: str, dynamics: str) -> ModelBased:
-    if not isinstance(cfg, ExperimentConfig) or cfg.spec.dynamics != dynamics:
-        got = cfg.method if isinstance(cfg, ExperimentConfig) else type(cfg).__name__
-        raise ValueError(f"{entry}(cfg) runs the {dynamics} methods, got {got!r} "
-                         f"(experiment.make_algorithm(cfg) builds any method)")
-    return ModelBased(cfg)
-
-
-def rombrl(cfg: ExperimentConfig) -> ModelBased:
-    """RoMBRL (Algorithm 2): SGHMC posterior samples + root-sampled policy search, with the LSTM
-    (``bnn_lstm``) or the MLP policy (``bnn_mlp``), offline or ``online_*``. Each ``.iterate()``
-    is one outer iteration (collect, fit, policy search, evaluate) and returns its metrics row."""
-    return _named(cfg, "rombrl", "bnn")
-
-
-def me_trpo(cfg: ExperimentConfig) -> ModelBased:
-    """ME-TRPO (Algorithm 1): the same outer loop on an ensemble of 5 networks (``me_trpo``,
-    ``online_me_trpo``)."""
-    return _named(cfg, "me_trpo", "ensemble")

@@ -4,7 +4,7 @@
   whole episodes sampling the policy's Gaussian, then one :func:`~rombrl_lite.trpo.update`).
   The same step serves ``rombrl-lite run --method trpo`` (:class:`ModelFreeTRPO`) and notebook
   03 (:func:`train_trpo`).
-* ``ppo``: stable-baselines3 PPO, one ``learn(budget.rollout)`` per iteration.
+* ``ppo``: stable-baselines3 PPO, one ``learn(budget.transitions)`` per iteration.
 
 Both log the two returns the literature mixes up: ``train_return_mean``, the mean return of the
 stochastic training episodes (rllab's ``AverageReturn``, which the authors' model-free curves
@@ -18,21 +18,63 @@ import copy
 import random
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .checks import check_int
-from .config import ExperimentConfig, ModelFreeSettings
-from .envs import make_env
-from .loop import COLLECT, POLICY, RealEnvMethod, Timer, metrics_row, new_policy
-from .policies import Policy
-from .rollout import collect
+from .algorithms import COLLECT, POLICY, RealEnvMethod, Timer, new_policy
+from .checks import check_int, is_number
+from .envs import EnvOptions, make_env
+from .policies import Policy, PolicyConfig
+from .results import metrics_row
+from .rollout import collect, evaluate
 from .trajectories import Trajectories
 from .trpo import LinearFeatureBaseline, TRPOConfig, update
+
+if TYPE_CHECKING:  # type names only: config.py imports this module
+    from .config import ExperimentConfig
+
+
+# ---------------------------------------------------------------------------------------------
+# settings
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PPOConfig:
+    """stable-baselines3 PPO, its defaults except where a field says otherwise."""
+
+    ppo_batch_size: int | None = None
+    """Minibatch size; None: the largest divisor of the rollout not above sb3's default 64 (sb3
+    wants minibatches that tile the rollout)."""
+    ppo_epochs: int = 10
+    """Epochs over each rollout (sb3 default 10)."""
+    ppo_lr: float = 3e-4
+    """Adam learning rate (sb3 default 3e-4)."""
+
+    def __post_init__(self) -> None:
+        if self.ppo_batch_size is not None:
+            check_int("ppo_batch_size", self.ppo_batch_size)
+        check_int("ppo_epochs", self.ppo_epochs)
+        if not (is_number(self.ppo_lr) and self.ppo_lr > 0):
+            raise ValueError(f"ppo_lr must be a number > 0, got {self.ppo_lr!r}")
+
+
+@dataclass(frozen=True)
+class ModelFreeSettings:
+    """A model-free baseline on the real env: TRPO (this package's) or PPO (sb3)."""
+
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    trpo: TRPOConfig | None = None
+    """``trpo`` only: the TRPO step (docs/method.md §4)."""
+    ppo: PPOConfig | None = None
+    """``ppo`` only: sb3 PPO's settings."""
+    env: EnvOptions = field(default_factory=EnvOptions)
+
+
+
 
 
 def trpo_on_real_env(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
@@ -44,14 +86,6 @@ def trpo_on_real_env(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon:
     batch and the update's diagnostics."""
     batch = collect(envs, policy, horizon, min_steps=min_steps, exploration="policy", seed=seed)
     return batch, update(policy, batch, cfg, baseline)
-
-
-def evaluate(envs: gym.Env | list[gym.Env], policy: Policy, horizon: int, n_episodes: int,
-             seed: int = 0) -> tuple[np.ndarray, int]:
-    """Returns of ``n_episodes`` deterministic (mean-action) episodes, and the steps they took."""
-    batch = collect(envs, policy, horizon, n_episodes=n_episodes,
-                    exploration="deterministic", seed=seed)
-    return batch.episode_returns().numpy(), batch.n_steps
 
 
 def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
@@ -84,9 +118,9 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
         row = {"iteration": it, "real_steps": train_steps,
                "train_return_mean": float(returns.mean()), "train_return_std": float(returns.std())}
         if eval_episodes:
-            ev, steps = evaluate(envs, policy, horizon, eval_episodes, seed=seeds[it][1])
-            eval_steps += steps
-            row |= {"eval_return_mean": float(ev.mean()), "eval_return_std": float(ev.std())}
+            ev = evaluate(envs, policy, horizon, eval_episodes, seed=seeds[it][1])
+            eval_steps += ev["steps"]
+            row |= {k: ev[k] for k in ("eval_return_mean", "eval_return_std")}
         row["eval_steps"] = eval_steps
         if count_eval_steps:
             row["real_steps"] = train_steps + eval_steps
@@ -101,11 +135,11 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
 # ---------------------------------------------------------------------------------------------
 class ModelFreeTRPO(RealEnvMethod):
     """On-policy TRPO on the real env: per iteration :func:`trpo_on_real_env` on >=
-    ``budget.rollout`` real steps, then the evaluation (counted in ``real_steps``)."""
+    ``budget.transitions`` real steps, then the evaluation (counted in ``real_steps``)."""
 
     settings: ModelFreeSettings
 
-    def __init__(self, cfg: ExperimentConfig, settings: ModelFreeSettings | None = None,
+    def __init__(self, cfg: ExperimentConfig, settings: ModelFreeSettings,
                  progress: bool = False) -> None:
         super().__init__(cfg, settings, progress)
         self.policy = new_policy("mlp", self.task, self.seed_for(POLICY),
@@ -116,7 +150,7 @@ class ModelFreeTRPO(RealEnvMethod):
         timer = Timer()
         with timer("trpo"):
             batch, _ = trpo_on_real_env(self.env, self.policy, self.cfg.budget.horizon,
-                                        self.cfg.budget.rollout, self.settings.trpo,
+                                        self.cfg.budget.transitions, self.settings.trpo,
                                         self.seed_for(COLLECT, self.iteration), self.baseline)
         self.real_steps += batch.n_steps
         self.train_transitions += batch.n_steps
@@ -217,26 +251,26 @@ def _set_global_rng(states) -> None:
 
 
 class PPOBaseline(RealEnvMethod):
-    """stable-baselines3 PPO (its defaults, but ``n_steps = budget.rollout`` and the settings of
-    :class:`~rombrl_lite.config.PPOConfig`): one iteration is one
-    ``learn(budget.rollout, reset_num_timesteps=False)`` (one rollout, one update), then the
+    """stable-baselines3 PPO (its defaults, but ``n_steps = budget.transitions`` and the settings of
+    :class:`PPOConfig`): one iteration is one
+    ``learn(budget.transitions, reset_num_timesteps=False)`` (one rollout, one update), then the
     evaluation.
 
     Exact resume: the checkpoint holds the policy and Adam states, the counters and PPO's private
     copy of the global RNGs (sb3 samples from them); the training env is reset with a seed from
     (seed, iteration) at the start of every ``learn``, so no env state crosses an iteration. The
     price: an episode still running at the end of an iteration is cut there (never for tasks
-    without termination when ``budget.rollout`` is a multiple of T, as in every preset).
+    without termination when ``budget.transitions`` is a multiple of T, as in every preset).
     """
 
     settings: ModelFreeSettings
 
-    def __init__(self, cfg: ExperimentConfig, settings: ModelFreeSettings | None = None,
+    def __init__(self, cfg: ExperimentConfig, settings: ModelFreeSettings,
                  progress: bool = False) -> None:
         super().__init__(cfg, settings, progress)
         from stable_baselines3 import PPO
 
-        rollout, ppo = cfg.budget.rollout, self.settings.ppo
+        rollout, ppo = cfg.budget.transitions, self.settings.ppo
         self.rng = _GlobalRNG(self.seed_for(POLICY))
         self.train_env = _EpisodeReturns(make_env(cfg.task, **self.task_kwargs))
         batch_size = ppo.ppo_batch_size or _divisor_at_most(rollout, 64)
@@ -253,7 +287,7 @@ class PPOBaseline(RealEnvMethod):
         with timer("trpo"), self.rng:
             self.model.env.seed(self.seed_for(COLLECT, self.iteration))
             self.model._last_obs = None  # learn() resets the env with that seed
-            self.model.learn(self.cfg.budget.rollout, reset_num_timesteps=False)
+            self.model.learn(self.cfg.budget.transitions, reset_num_timesteps=False)
         steps = self.model.num_timesteps - start
         self.real_steps += steps
         self.train_transitions += steps
@@ -288,7 +322,7 @@ def _divisor_at_most(n: int, limit: int) -> int:
     return max(d for d in range(1, min(n, limit) + 1) if n % d == 0)
 
 
-def build_baseline(cfg: ExperimentConfig, settings: ModelFreeSettings | None = None,
+def build_baseline(cfg: ExperimentConfig, settings: ModelFreeSettings,
                    progress: bool = False) -> ModelFreeTRPO | PPOBaseline:
     """The model-free method of ``cfg`` (``trpo`` or ``ppo``)."""
     kinds = {"trpo": ModelFreeTRPO, "ppo": PPOBaseline}

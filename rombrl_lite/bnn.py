@@ -36,18 +36,21 @@ from tqdm.auto import tqdm
 from .checks import check_choice, check_int, check_positive, is_int
 from .models import MinMaxScaler, SampledModels, check_activation, mlp_forward
 from .precision import FIT_DTYPES, fit_autocast, flush_denormals
-from .sghmc import NOISES
+from .sghmc import NOISES, check_mdecay
 from .sghmc_fused import FusedSGHMC
 
 PRIORS = ("paper", "original_code")
 MINIBATCHES = ("iid", "contiguous")
 BIAS_INITS = ("glorot", "zero")
+#: The original code's start of the dynamics networks (ModelConfig's defaults): Glorot biases and
+#: λ = 5, the rate of λ's prior.
+BIAS_INIT, LAMBDA_INIT = "glorot", 5.0
 
 
 # ---------------------------------------------------------------------------------------------
 # configuration
 # ---------------------------------------------------------------------------------------------
-@dataclass
+@dataclass(frozen=True)
 class ModelConfig:
     """Network, prior and Adam settings shared by the BNN and the ensemble (docs/method.md §3).
 
@@ -75,11 +78,11 @@ class ModelConfig:
     thousand data points, pulls λ down to the mean squared weight, which shrinks the weights,
     which pulls λ further, until the model calls every change noise and predicts s' ≈ s
     (docs/method.md §3; notebook 04 shows it)."""
-    bias_init: str = "glorot"
+    bias_init: str = BIAS_INIT
     """Initial biases: "glorot" (the original code's: TF's Glorot initialiser on a bias of width
     m, U(±√(3/m)): ±0.054 for 1024 units) or "zero" (this package before 2026-12-21). The
     weights are Glorot uniform either way."""
-    lambda_init: float = 5.0
+    lambda_init: float = LAMBDA_INIT
     """Initial prior variance λ of the weights (the chain starts at log λ = log of this). The
     original code's BNN starts at the rate of λ's prior (5); its ensemble draws it from
     Gamma(1, scale 5), mean 5. 1.0: this package before 2026-12-21."""
@@ -114,7 +117,7 @@ class ModelConfig:
     quick keep it off, as their committed runs were made. Not in the paper."""
 
     def __post_init__(self) -> None:
-        self.hidden = tuple(self.hidden)
+        object.__setattr__(self, "hidden", tuple(self.hidden))
         if not self.hidden or any(not is_int(h) or h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be positive ints, got {self.hidden!r}")
         check_activation(self.activation)
@@ -130,7 +133,7 @@ class ModelConfig:
         check_int("batch_size", self.batch_size, 1)
 
 
-@dataclass
+@dataclass(frozen=True)
 class BNNConfig(ModelConfig):
     """The BNN's SGHMC schedule on top of :class:`ModelConfig` (docs/method.md §3, appendix)."""
 
@@ -161,9 +164,7 @@ class BNNConfig(ModelConfig):
         super().__post_init__()
         check_positive("scale", self.scale)
         check_positive("sghmc_lr", self.sghmc_lr)
-        check_positive("mdecay", self.mdecay)
-        if self.mdecay >= 1:
-            raise ValueError(f"mdecay must be in (0, 1), got {self.mdecay!r}")
+        check_mdecay(self.mdecay)
         if self.grad_clip is not None:
             check_positive("grad_clip", self.grad_clip)
         check_int("burn_in", self.burn_in, 0)
@@ -203,8 +204,8 @@ class ProbabilisticMLP(nn.Module):
     ``bias_init`` says (ModelConfig); log Q = 0, log λ = log ``lambda_init``."""
 
     def __init__(self, members: int, in_dim: int, out_dim: int, hidden: tuple[int, ...],
-                 activation: str, generator: torch.Generator, bias_init: str = "glorot",
-                 lambda_init: float = 5.0) -> None:
+                 activation: str, generator: torch.Generator, bias_init: str = BIAS_INIT,
+                 lambda_init: float = LAMBDA_INIT) -> None:
         super().__init__()
         sizes = [in_dim, *hidden, out_dim]
         self.activation = check_activation(activation)

@@ -157,7 +157,7 @@ def _failure(err: BaseException) -> str:
 
 
 def _figures(args) -> int:
-    from .notebooks import FiguresInterrupted, regenerate_figures
+    from .figures import FiguresInterrupted, regenerate_figures
 
     try:
         regenerate_figures(args.profile, args.only, args.figures_dir, args.results_dir,
@@ -190,7 +190,7 @@ def _compact(args) -> int:
 def _list(args) -> int:
     from .config import METHODS, option_names
     from .envs import TASKS
-    from .notebooks import NotebooksMissing, list_notebooks
+    from .figures import NotebooksMissing, list_notebooks
 
     try:
         notebooks = ", ".join(p.stem for p in list_notebooks())
@@ -199,8 +199,9 @@ def _list(args) -> int:
     wrap = textwrap.TextWrapper(width=100, subsequent_indent=" " * 11, break_on_hyphens=False)
     print(wrap.fill("tasks:     " + ", ".join(TASKS)))
     print(wrap.fill("methods:   " + ", ".join(METHODS)))
-    print(wrap.fill("options:   " + ", ".join(option_names()) + " (--option KEY=VALUE; not "
-                    "every option applies to every method)"))
+    print(wrap.fill("options:   " + ", ".join(option_names()) + " (--option KEY=VALUE, or "
+                    "the field's path, e.g. --option dynamics.sghmc_lr=1e-3; not every option "
+                    "applies to every method)"))
     print(wrap.fill("profiles:  " + ", ".join(PROFILES)))
     print(wrap.fill("notebooks: " + notebooks))
     return 0
@@ -250,8 +251,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples-multiplier", type=int, default=1,
                    help="the paper's ablation: simulated samples x this (5 in the paper)")
     p.add_argument("--option", action="append", metavar="KEY=VALUE",
-                   help="method option, e.g. root_sampling=per_batch (repeatable; see "
-                        "`rombrl-lite list`)")
+                   help="method option, e.g. root_sampling=per_batch or dynamics.sghmc_lr=1e-3 "
+                        "(repeatable; see `rombrl-lite list`)")
     p.add_argument("--results-dir", default=None, help="root of the results tree (default "
                                                        "results)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -330,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _user_errors() -> tuple[type[BaseException], ...]:
     """What a user or the machine causes: said in one line, exit code 2."""
     from .experiment import ConfigMismatch, RunLocked
-    from .notebooks import NotebookFailed, NotebooksMissing
+    from .figures import NotebookFailed, NotebooksMissing
     from .results import BadRunFolder, CorruptCheckpoint
     from .sweep import RayUnavailable, SweepFailed
 

@@ -19,7 +19,7 @@ from .checks import check_int
 from .models import SampledModels
 
 
-@dataclass
+@dataclass(frozen=True)
 class EnsembleConfig(ModelConfig):
     """ME settings on top of :class:`~rombrl_lite.bnn.ModelConfig` (Adam lr 1e-3, 3000 steps)."""
 

@@ -27,37 +27,32 @@ import errno
 import fcntl
 import json
 import os
-import platform
 import stat
-import subprocess
 import time
 from contextlib import contextmanager
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Protocol
 
 import torch
 
-from . import __version__
-from .config import (
-    ExperimentConfig,
-    added_since,
-    diff_dicts,
-    resolve,
-    resolved_dict,
-    unread_settings,
-)
+from .algorithms import ModelBased
+from .baselines import build_baseline
+from .config import MODEL_FREE, ExperimentConfig, Settings, resolve, resolved_dict
+from .provenance import write_config
+from .records import describe, run_diffs
 from .results import (
     BadRunFolder,
     CorruptCheckpoint,
     atomic_write_text,
     check_metrics,
     load_checkpoint,
+    migrate_record,
     read_config,
     remove_stale_tmp,
     save_checkpoint,
-    write_metrics,
+    write_csv,
 )
+from .transfer import check_source, source_identity
 
 
 class Algorithm(Protocol):
@@ -77,83 +72,6 @@ class RunLocked(RuntimeError):
 class ConfigMismatch(RuntimeError):
     """The folder (or its checkpoint) holds a run with a different config; nothing was
     overwritten."""
-
-
-# ---- provenance ---------------------------------------------------------------------------------
-#: The diff a run from a dirty tree carries, beside its config.json.
-DIFF_FILE = "provenance.diff"
-#: What a run's code is: the tracked tree but its outputs and prose (results/, figures/, the
-#: executed notebook pairs, docs/), whose changes do not change what a run computes (pathspecs
-#: of ``git diff``): `rombrl-lite figures` rewrites the pairs between its notebooks' runs.
-_CODE = [".", ":(exclude)results", ":(exclude)figures", ":(exclude)notebooks/*.ipynb",
-         ":(exclude)docs"]
-_REPO = Path(__file__).resolve().parent.parent
-
-
-def provenance(repo: Path = _REPO) -> dict:
-    """Package version, git commit, whether the tracked code differs from it (``git_dirty``;
-    then ``git_diff_sha256``, the hash of that diff), library versions, host and CPU."""
-    return _provenance(repo)[0]
-
-
-def write_config(folder: Path, record: dict[str, Any], repo: Path = _REPO) -> None:
-    """Start a run's folder: config.json (``record`` and its provenance), then, from a dirty
-    tree, the diff it runs with, ``git diff HEAD`` of the code in ``provenance.diff`` (whose
-    sha256 config.json records): every run names its code. A clean tree removes a stale diff."""
-    from .results import atomic_write_bytes
-
-    doc, diff = _provenance(repo)
-    atomic_write_text(folder / "config.json", json.dumps({**record, "provenance": doc}, indent=2))
-    if diff:
-        atomic_write_bytes(folder / DIFF_FILE, diff)
-    else:
-        (folder / DIFF_FILE).unlink(missing_ok=True)
-
-
-def _provenance(repo: Path) -> tuple[dict, bytes | None]:
-    """(:func:`provenance`, the diff it hashes: None outside a git checkout)."""
-    import hashlib
-
-    from .precision import cpu_has_bf16
-
-    commit, diff = None, None
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
-                                text=True, timeout=5, check=True).stdout.strip()
-        diff = subprocess.run(["git", "diff", "HEAD", "--binary", "--", *_CODE], cwd=repo,
-                              capture_output=True, timeout=30, check=True).stdout
-    except (OSError, subprocess.SubprocessError):
-        pass
-    libs = {}
-    for name in ("torch", "numpy", "gymnasium", "mujoco"):
-        try:
-            libs[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            libs[name] = None
-    doc = {
-        "rombrl_lite": __version__, "git_commit": commit,
-        "git_dirty": None if diff is None else bool(diff), "libraries": libs,
-        "python": platform.python_version(), "machine": platform.machine(),
-        "threads": torch.get_num_threads(),
-        "cpu": {"model": _cpu_model(), "capability": torch.backends.cpu.get_cpu_capability(),
-                "bf16": cpu_has_bf16()},
-    }
-    if diff:
-        doc["git_diff_sha256"] = hashlib.sha256(diff).hexdigest()
-    return doc, diff
-
-
-def _cpu_model() -> str | None:
-    """The CPU's model name (/proc/cpuinfo's "model name", or "Model" on ARM boards; else what
-    :func:`platform.processor` says, or None)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith(("model name", "Model")):
-                    return line.split(":", 1)[1].strip() or None
-    except OSError:
-        pass
-    return platform.processor() or None
 
 
 @contextmanager
@@ -186,36 +104,40 @@ def run_lock(folder: Path):
 
 
 # ---- the run ------------------------------------------------------------------------------------
-def make_algorithm(cfg: ExperimentConfig, settings=None, progress: bool = False) -> Algorithm:
-    """Build the method named by ``cfg.method``: a model-based loop (:mod:`rombrl_lite.algorithms`)
-    or a model-free baseline (:mod:`rombrl_lite.baselines`); imported lazily."""
-    from .config import MODEL_FREE
-
+def make_algorithm(cfg: ExperimentConfig, settings: Settings | None = None,
+                   progress: bool = False) -> Algorithm:
+    """Build the method named by ``cfg.method`` from its resolved settings (resolved here when
+    not given): a model-based loop (:mod:`rombrl_lite.algorithms`, given the transfer source's
+    data and model when its settings name one) or a model-free baseline
+    (:mod:`rombrl_lite.baselines`)."""
     if not isinstance(cfg, ExperimentConfig):
         raise TypeError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
+    if settings is None:
+        settings = _checked(cfg)[0]
     if cfg.method in MODEL_FREE:
-        from .baselines import build_baseline
-
         return build_baseline(cfg, settings, progress)
-    from .algorithms import ModelBased
-
-    return ModelBased(cfg, settings, progress)
+    source = getattr(settings, "transfer_from", None)
+    return ModelBased(cfg, settings, progress,
+                      source=None if source is None else source_state(source))
 
 
 def check_config(cfg: ExperimentConfig) -> dict[str, Any]:
     """Validate ``cfg`` and resolve its settings tree without building anything (cheap: call it
     before writing a results folder); returns what config.json records (``config`` and
     ``resolved``, and for a transfer run ``transfer_source``: which run its source is)."""
+    return _checked(cfg)[1]
+
+
+def _checked(cfg: ExperimentConfig) -> tuple[Settings, dict[str, Any]]:
+    """(the run's settings, its record): resolved once, the transfer source checked."""
     if not isinstance(cfg, ExperimentConfig):
         raise TypeError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
     settings = resolve(cfg)
     record = {"config": cfg.to_dict(), "resolved": resolved_dict(cfg, settings)}
     if getattr(settings, "transfer_from", None) is not None:
-        from .transfer import check_source, source_identity
-
         check_source(cfg, settings)
         record["transfer_source"] = source_identity(settings.transfer_from)
-    return _plain(record)
+    return settings, _plain(record)
 
 
 def run(
@@ -235,62 +157,89 @@ def run(
     been done (in all), without DONE: a long run split over several calls (or sessions), each
     resuming from the last checkpoint.
     """
-    record = _plain(check_config(cfg))  # the config and its options, before anything is written
+    settings, record = _checked(cfg)  # resolved and checked once, before anything is written
     folder = Path(out_dir) if out_dir is not None else cfg.run_dir(results_root)
     outer = cfg.budget.outer
-    if stop_at is not None and (not isinstance(stop_at, int) or isinstance(stop_at, bool)
-                                or stop_at < 1):
-        raise ValueError(f"stop_at must be a positive int (outer iterations), got {stop_at!r}")
+    end = outer if stop_at is None else min(_check_stop_at(stop_at), outer)
     if (folder / "DONE").exists() and check_finished(folder, record, outer):
-        return folder
+        return folder  # finished: re-used as it is, nothing written
     with run_lock(folder):
         remove_stale_tmp(folder)  # writes killed half-way (we hold the lock)
         if (folder / "DONE").exists():
             if not check_finished(folder, record, outer):
                 _rebuild_metrics(folder, record, outer)
             return folder
-        ckpt_path = folder / "checkpoint.pt"
-        state = None
-        if ckpt_path.exists():
-            check_same_config(folder, record)
-            state = load_checkpoint(ckpt_path)
-            _check_checkpoint_run(ckpt_path, state, record)
-        else:
-            _check_nothing_lost(folder, record)
-
-        # built before config.json is written: a run that cannot be built (out of memory) leaves
-        # no config.json that would refuse the same command with smaller sizes
-        algo = build(cfg, progress=progress)
-        rows: list[dict] = []
-        wall = 0.0
-        if state is not None:
-            rows, wall = _restore(algo, ckpt_path, state, cfg)
-        else:
-            write_config(folder, record)
-        start = len(rows)
-        bar = _progress(cfg, start, progress)
-        end = outer if stop_at is None else min(stop_at, outer)
-        for it in range(start, end):
-            t0 = time.perf_counter()
-            row = algo.iterate()
-            wall += time.perf_counter() - t0
-            rows.append({"iteration": it, **row, "wall_s": round(wall, 3)})
-            save_checkpoint(ckpt_path, {"algorithm": algo.state_dict(), "metrics": rows,
-                                        "wall_s": wall, "run": record})
-            write_metrics(folder / "metrics.csv", rows)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(ret=f"{row.get('eval_return_mean', float('nan')):.1f}",
-                                steps=row.get("real_steps"))
-        if bar is not None:
-            bar.close()
-        if len(rows) < outer:  # stopped early on request: resumable, not finished
-            return folder
-        # re-derived from the checkpoint's rows: a kill between the last checkpoint and its
-        # metrics write leaves metrics.csv one row short, and the resume lands here at once
-        write_metrics(folder / "metrics.csv", rows)
-        atomic_write_text(folder / "DONE", time.strftime("%Y-%m-%dT%H:%M:%S%z\n"))
+        algo, rows, wall = _open(folder, cfg, settings, record, build, progress)
+        with _progress(cfg, len(rows), progress) as advance:
+            for it in range(len(rows), end):  # one outer iteration, then its checkpoint
+                t0 = time.perf_counter()
+                row = algo.iterate()
+                wall += time.perf_counter() - t0
+                rows.append({"iteration": it, **row, "wall_s": round(wall, 3)})
+                save_checkpoint(folder / "checkpoint.pt", _checkpoint(algo, rows, wall, record))
+                write_csv(folder / "metrics.csv", rows)
+                advance(row)
+        if len(rows) == outer:  # else stopped on request: resumable, not finished
+            # re-derived from the checkpoint's rows: a kill between the last checkpoint and its
+            # metrics write leaves metrics.csv one row short, and the resume lands here at once
+            write_csv(folder / "metrics.csv", rows)
+            atomic_write_text(folder / "DONE", time.strftime("%Y-%m-%dT%H:%M:%S%z\n"))
     return folder
+
+
+def _check_stop_at(stop_at: Any) -> int:
+    if not isinstance(stop_at, int) or isinstance(stop_at, bool) or stop_at < 1:
+        raise ValueError(f"stop_at must be a positive int (outer iterations), got {stop_at!r}")
+    return stop_at
+
+
+# ---- the checkpoint: {"algorithm": the method's state_dict(), "metrics": the rows so far,
+# "wall_s": seconds, "run": the run's record}; only this section reads or writes its layout ----
+def _checkpoint(algo: Algorithm, rows: list[dict], wall: float, record: dict) -> dict:
+    return {"algorithm": algo.state_dict(), "metrics": rows, "wall_s": wall, "run": record}
+
+
+def _open(folder: Path, cfg: ExperimentConfig, settings: Settings, record: dict[str, Any],
+          build, progress: bool) -> tuple[Algorithm, list[dict], float]:
+    """The run's algorithm and its rows and wall seconds so far: restored from the folder's
+    checkpoint.pt (checked to be this run's), or fresh, with config.json written (after
+    checking that the folder holds nothing of another run, nothing that would be lost)."""
+    path = folder / "checkpoint.pt"
+    state = None
+    if path.exists():
+        check_same_config(folder, record)
+        state = load_checkpoint(path)
+        _check_checkpoint_run(path, state, record)
+    else:
+        _check_nothing_lost(folder, record)
+    # built before config.json is written: a run that cannot be built (out of memory) leaves
+    # no config.json that would refuse the same command with smaller sizes
+    algo = build(cfg, settings, progress=progress)
+    if state is None:
+        write_config(folder, record)
+        return algo, [], 0.0
+    return (algo, *_restore(algo, path, state, cfg))
+
+
+def source_state(source_dir: str | Path) -> dict[str, Any]:
+    """What a transfer target keeps from its source's last checkpoint (weights_only load;
+    :meth:`~rombrl_lite.algorithms.ModelBased.transfer_state`). Needed only to start a target
+    run: a finished target re-uses its results without it. Every problem is named as the
+    SOURCE run's (its file, and to re-run the source), not this run's."""
+    path = Path(source_dir) / "checkpoint.pt"
+    where = f"option transfer_from={str(source_dir)!r}"
+    redo = "re-run the source run (delete its folder and run it again), or restore the file"
+    if not path.is_file():
+        raise ValueError(f"{where}: the source run's checkpoint.pt is missing (only the "
+                         f"summaries were kept?); {redo}")
+    state = load_checkpoint(path, hint=f"This is the transfer SOURCE's file ({where}): {redo}.")
+    try:
+        return ModelBased.transfer_state(state["algorithm"])
+    except (KeyError, TypeError, AttributeError) as err:
+        what = f"no entry {err.args[0]!r}" if isinstance(err, KeyError) and err.args else \
+            "not a run's state"
+        raise CorruptCheckpoint(f"{path}, the transfer source's checkpoint ({where}), holds no "
+                                f"model-based run state ({what}); {redo}") from None
 
 
 def compact_checkpoint(folder: str | Path) -> tuple[int, int]:
@@ -307,9 +256,6 @@ def compact_checkpoint(folder: str | Path) -> tuple[int, int]:
     themselves are gone from the file. A checkpoint without samples (offline and model-free runs
     keep none) or already compact is left as it is. Refused while a process is writing the run
     (its lock)."""
-    from .models import SampledModels
-    from .online import COMPACT, data_log_likelihood
-
     folder = Path(folder)
     path = folder / "checkpoint.pt"
     if not path.is_file():
@@ -321,22 +267,18 @@ def compact_checkpoint(folder: str | Path) -> tuple[int, int]:
         if not isinstance(algorithm, dict) or not isinstance(algorithm.get("data"), dict):
             raise CorruptCheckpoint(f"{path} holds no model-based run state (no algorithm data)")
         threads = _recorded_threads(folder)
-        models = algorithm.get("models")
-        if models is None or (isinstance(models, dict) and COMPACT in models):
-            return before, before
         previous_threads = torch.get_num_threads()
         torch.set_num_threads(threads or previous_threads)
         try:
-            data = algorithm["data"]
-            loglik = data_log_likelihood(SampledModels.from_state_dict(models), data["x"],
-                                         data["y"])
+            compact = ModelBased.compact_state(algorithm)
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError):
             raise CorruptCheckpoint(f"{path}: its posterior samples or data cannot be read; it "
                                     f"was left in place") from None
         finally:
             torch.set_num_threads(previous_threads)
-        algorithm["models"] = {COMPACT: loglik}
-        save_checkpoint(path, state)
+        if compact is None:
+            return before, before
+        save_checkpoint(path, {**state, "algorithm": compact})
         return before, path.stat().st_size
 
 
@@ -402,7 +344,7 @@ def _rebuild_metrics(folder: Path, record: dict[str, Any], outer: int) -> None:
     if not isinstance(rows, list) or len(rows) != outer:
         raise BadRunFolder(f"{folder}: metrics.csv is damaged and checkpoint.pt does not hold "
                            f"the {outer} rows of the finished run: {todo}")
-    write_metrics(folder / "metrics.csv", rows)
+    write_csv(folder / "metrics.csv", rows)
     check_metrics(folder / "metrics.csv", outer)
 
 
@@ -440,9 +382,9 @@ def check_same_config(folder: Path, record: dict[str, Any] | ExperimentConfig) -
     :func:`_run_diffs`). The message names every differing field with both values."""
     if isinstance(record, ExperimentConfig):
         record = check_config(record)
-    diffs = _run_diffs(read_config(folder), record)
+    diffs = run_diffs(read_config(folder), record)
     if diffs:
-        raise ConfigMismatch(f"{folder} holds a run with a different config: {_describe(diffs)}; "
+        raise ConfigMismatch(f"{folder} holds a run with a different config: {describe(diffs)}; "
                              f"use another output folder (or --experiment), or move that one away")
 
 
@@ -453,64 +395,17 @@ def _check_checkpoint_run(path: Path, state: dict, record: dict[str, Any]) -> No
                              f"state); move it away to start this run from scratch")
     if "run" not in state:
         return  # written before checkpoints recorded their run: config.json was checked
-    run_record = state["run"] if isinstance(state["run"], dict) else {}
+    run_record = migrate_record(state["run"]) if isinstance(state["run"], dict) else {}
     theirs = run_record.get("config") if isinstance(run_record.get("config"), dict) else {}
     mine = record["config"]
     if (theirs.get("task"), theirs.get("method")) != (mine["task"], mine["method"]):
         raise ConfigMismatch(f"{path} is a checkpoint of a {theirs.get('task')}/"
                              f"{theirs.get('method')} run, not of this {mine['task']}/"
                              f"{mine['method']} run; move it away to start this run from scratch")
-    diffs = _run_diffs(run_record, record)
+    diffs = run_diffs(run_record, record)
     if diffs:
-        raise ConfigMismatch(f"{path} belongs to another run: {_describe(diffs)}; move it away "
+        raise ConfigMismatch(f"{path} belongs to another run: {describe(diffs)}; move it away "
                              f"to start this run from scratch")
-
-
-#: Where a run record holds the transfer source's path as the user typed it.
-_TYPED_SOURCE = ("config.options.transfer_from", "resolved.settings.transfer_from")
-
-
-def _run_diffs(stored: dict[str, Any], record: dict[str, Any]) -> list[tuple[str, Any, Any]]:
-    """(field, stored value, this run's) for every difference between a stored run record (a
-    config.json, or a checkpoint's ``run``) and this run's: the same config and, when the stored
-    run has one, the same resolved settings tree.
-
-    The options are compared through that tree: an option given at the value it resolves to
-    anyway is the same run. A transfer source is compared by what identifies its run
-    (:func:`rombrl_lite.transfer.source_identity`), not by the path typed: the same source run
-    named another way (or moved) is the same run, another run under the same relative path is
-    not; a stored run that records no identity (written before it was recorded) is compared by
-    its typed path resolved here. A field the stored run lacks is accepted at its declared
-    default (it was added to the code after the run, and its default is what the run did)."""
-    diffs = diff_dicts(stored.get("config"), record["config"], "config")
-    if "resolved" in stored:
-        diffs = [d for d in diffs if not d[0].startswith("config.options.")]
-        diffs += diff_dicts(stored["resolved"], record["resolved"], "resolved")
-    mine = record.get("transfer_source")
-    if mine is not None:
-        diffs = [d for d in diffs if d[0] not in _TYPED_SOURCE]
-        theirs = stored.get("transfer_source")
-        if isinstance(theirs, dict):
-            diffs += diff_dicts(_identity(theirs), _identity(mine), "transfer_source")
-        else:
-            typed = _typed_source(stored)
-            if typed is None or str(Path(typed).resolve()) != mine["folder"]:
-                diffs.append((_TYPED_SOURCE[0], typed, _typed_source(record)))
-    unread = unread_settings(record["config"]["method"])
-    return [d for d in diffs if not added_since(*d[1:], d[0]) and not d[0].startswith(unread)]
-
-
-def _identity(source: dict[str, Any]) -> dict[str, Any]:
-    """What identifies a transfer source's run: all it records but where its folder was."""
-    return {k: v for k, v in source.items() if k != "folder"}
-
-
-def _typed_source(record: dict[str, Any]) -> str | None:
-    """The transfer source's path as a run record's options give it (None: none there)."""
-    config = record.get("config")
-    options = config.get("options") if isinstance(config, dict) else None
-    typed = options.get("transfer_from") if isinstance(options, dict) else None
-    return typed if isinstance(typed, str) else None
 
 
 def _names(kind: str, names: list[str], limit: int = 4) -> str:
@@ -524,17 +419,24 @@ def _plain(doc: Any) -> Any:
     return json.loads(json.dumps(doc))
 
 
-def _describe(diffs: list[tuple[str, Any, Any]], limit: int = 6) -> str:
-    text = "; ".join(f"{name} is {old!r} there but {new!r} here" for name, old, new in
-                     diffs[:limit])
-    more = f" (and {len(diffs) - limit} more)" if len(diffs) > limit else ""
-    return text + more
-
-
+@contextmanager
 def _progress(cfg: ExperimentConfig, start: int, enabled: bool):
+    """A tqdm bar over the outer iterations (with ETA) while the block runs: yields the function
+    that advances it by one metrics row (nothing when disabled)."""
     if not enabled:
-        return None
+        yield lambda row: None
+        return
     from tqdm.auto import tqdm
 
-    return tqdm(total=cfg.budget.outer, initial=start, unit="iter",
-                desc=f"{cfg.task}/{cfg.method}/seed{cfg.seed}")
+    bar = tqdm(total=cfg.budget.outer, initial=start, unit="iter",
+               desc=f"{cfg.task}/{cfg.method}/seed{cfg.seed}")
+
+    def advance(row: dict[str, Any]) -> None:
+        bar.update(1)
+        bar.set_postfix(ret=f"{row.get('eval_return_mean', float('nan')):.1f}",
+                        steps=row.get("real_steps"))
+
+    try:
+        yield advance
+    finally:
+        bar.close()

@@ -17,14 +17,55 @@ sets it back to 1.0 (the original code does so at every outer iteration).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from .checks import check_choice, check_int
+from .checks import check_choice, check_int, is_int, is_number
 
-#: Initial weights of a policy (:class:`~rombrl_lite.config.PolicyConfig` ``policy_init``).
+#: Initial weights of a policy (:attr:`PolicyConfig.policy_init`).
 POLICY_INITS = ("xavier", "torch")
+POLICY_KINDS = ("mlp", "lstm")
+#: The paper's policies (PolicyConfig's defaults, and the policy classes'): an MLP of 2x32 tanh
+#: units or an LSTM of 32 units, initial std 1, the original code's (rllab's) initialisers.
+MLP_HIDDEN, LSTM_UNITS, INIT_STD, POLICY_INIT = (32, 32), 32, 1.0, "xavier"
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """The policy's settings (docs/method.md §4), the ``policy`` node of a run's settings."""
+
+    kind: str = field(default="mlp", metadata={"derived": True})
+    """"mlp" or "lstm": set by the method (bnn_lstm: lstm; every other method: mlp)."""
+    mlp_hidden: tuple[int, ...] = field(default=MLP_HIDDEN, metadata={"policy": "mlp"})
+    """MLP policy: tanh hidden widths of the mean network. Paper: 2x32."""
+    lstm_units: int = field(default=LSTM_UNITS, metadata={"policy": "lstm"})
+    """LSTM policy: units of its one LSTM layer on [s_t, a_{t-1}]. Paper: 32."""
+    init_std: float = INIT_STD
+    """Initial action std (state-independent, learned); model-based methods reset it to this at
+    every outer iteration, as the original code does. Paper: 1."""
+    policy_init: str = POLICY_INIT
+    """Initial weights: "xavier" (the original code's rllab initialisers: Glorot-uniform
+    weights and zero biases; the LSTM's recurrent weights orthogonal with gain 1.1 and a
+    forget-gate bias of 1) or "torch" (PyTorch's default nn.Linear / nn.LSTM initialisation,
+    this package before 2026-12-21). Re-initialisation draws them again."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mlp_hidden", tuple(self.mlp_hidden))
+        check_choice("policy kind", self.kind, POLICY_KINDS)
+        if not self.mlp_hidden or not all(is_int(h) and h > 0 for h in self.mlp_hidden):
+            raise ValueError(f"mlp_hidden must be positive ints, got {self.mlp_hidden!r}")
+        check_int("lstm_units", self.lstm_units)
+        if not (is_number(self.init_std) and math.isfinite(self.init_std) and self.init_std > 0):
+            raise ValueError(f"init_std must be a finite number > 0, got {self.init_std!r}")
+        check_choice("policy_init", self.policy_init, POLICY_INITS)
+
+    def kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`make_policy` for this kind."""
+        hidden = self.mlp_hidden if self.kind == "mlp" else self.lstm_units
+        return {"hidden": hidden, "init_std": self.init_std, "init": self.policy_init}
 
 LSTMState = tuple[Tensor, Tensor]
 
@@ -141,8 +182,8 @@ class GaussianMLPPolicy(_GaussianPolicy):
 
     recurrent = False
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = (32, 32),
-                 init_std: float = 1.0, init: str = "xavier") -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...] = MLP_HIDDEN,
+                 init_std: float = INIT_STD, init: str = POLICY_INIT) -> None:
         super().__init__(obs_dim, act_dim, init_std)
         layers: list[nn.Module] = []
         width = obs_dim
@@ -176,8 +217,8 @@ class GaussianLSTMPolicy(_GaussianPolicy):
 
     recurrent = True
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 32,
-                 init_std: float = 1.0, init: str = "xavier") -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = LSTM_UNITS,
+                 init_std: float = INIT_STD, init: str = POLICY_INIT) -> None:
         super().__init__(obs_dim, act_dim, init_std)
         check_int("hidden", hidden)
         self.hidden = hidden

@@ -120,12 +120,9 @@ def csv_text(rows: list[dict]) -> str:
     return out.getvalue()
 
 
-def write_metrics(path: str | Path, rows: list[dict]) -> None:
-    """metrics.csv (or any table of dict rows), atomically."""
+def write_csv(path: str | Path, rows: list[dict]) -> None:
+    """A table of dict rows (a run's metrics.csv, a figure's table), atomically."""
     atomic_write_text(path, csv_text(rows))
-
-
-write_table = write_metrics
 
 
 def read_metrics(path: str | Path) -> list[dict]:
@@ -158,7 +155,8 @@ def _number(v: str):
 
 
 def read_config(folder: str | Path) -> dict[str, Any]:
-    """A run folder's config.json as a dict (keys ``config``, ``resolved``, ``provenance``)."""
+    """A run folder's config.json as a dict (keys ``config``, ``resolved``, ``provenance``), in
+    today's names (:func:`migrate_record`)."""
     path = Path(folder) / "config.json"
     try:
         doc = json.loads(path.read_text())
@@ -167,7 +165,32 @@ def read_config(folder: str | Path) -> dict[str, Any]:
                            f"{err})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict):
         raise BadRunFolder(f"{path} has no 'config' object")
-    return doc
+    return migrate_record(doc)
+
+
+#: Fields renamed since runs were recorded (2026-12-21): dotted path in a run record (a
+#: config.json, or a checkpoint's ``run``) -> today's name. The budget's "rollout" and "samples"
+#: each meant three things; they are the real training transitions per outer iteration and the
+#: simulated steps per TRPO iteration.
+RENAMED_FIELDS = {
+    "config.budget.rollout": "transitions", "config.budget.samples": "sim_steps",
+    "resolved.budget.rollout": "transitions", "resolved.budget.samples": "sim_steps",
+}
+
+
+def migrate_record(record: dict[str, Any]) -> dict[str, Any]:
+    """A run record in today's field names (:data:`RENAMED_FIELDS`): the same run, so a folder
+    written before a rename is re-used, not refused. A record already in today's names comes
+    back unchanged; the input is not modified."""
+    out = json.loads(json.dumps(record))
+    for dotted, new in RENAMED_FIELDS.items():
+        *parents, old = dotted.split(".")
+        node = out
+        for key in parents:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and old in node and new not in node:
+            node[new] = node.pop(old)
+    return out
 
 
 def read_runs(folders: dict, expect_rows: dict | None = None) -> dict[Any, list[list[dict]]]:
@@ -192,8 +215,34 @@ def read_runs(folders: dict, expect_rows: dict | None = None) -> dict[Any, list[
     return out
 
 
-#: The columns every run's metrics.csv has (docs/results.md §3); figures read them by name.
+# ---- the metrics schema (docs/results.md §3) ---------------------------------------------------
+#: The columns of every metrics row but ``iteration`` and ``wall_s`` (which the driver adds); NaN
+#: where a method has none. Per-state-coordinate columns come on top (:data:`PER_DIM`).
+COLUMNS = (
+    "train_transitions", "real_steps", "eval_return_mean", "eval_return_std",
+    "train_return_mean", "model_nll", "model_mse", "ev1_mean", "ev1_reward", "ev1_min",
+    "err_h1", "err_h10", "err_h30", "spread_ratio_h1", "spread_ratio_h10", "spread_ratio_h30",
+    "eval_len_mean", "eval_done_frac", "sim_out_of_range", "sim_done_frac", "sim_episodes",
+    "policy_iters", "best_model_return", "policy_resets",
+    "collect_s", "fit_s", "check_s", "sim_s", "score_s", "trpo_s", "eval_s",
+)
+#: Prefixes of the per-coordinate columns: the models' explained variance of state coordinate i
+#: (``ev1_d<i>``) and the fraction of simulated states out of the data range there
+#: (``sim_oor_d<i>``).
+PER_DIM = ("ev1_d", "sim_oor_d")
+#: The columns a metrics.csv must have, whichever code wrote it (runs recorded before a column
+#: was added lack it); figures read them by name.
 REQUIRED_COLUMNS = ("iteration", "train_transitions", "real_steps", "eval_return_mean")
+
+
+def metrics_row(**values: Any) -> dict[str, Any]:
+    """A metrics row with every column of :data:`COLUMNS` (NaN where a method has none), plus
+    the per-coordinate columns (:data:`PER_DIM`)."""
+    unknown = {k for k in values if k not in COLUMNS and not k.startswith(PER_DIM)}
+    if unknown:
+        raise KeyError(f"metrics_row: unknown metric columns {sorted(unknown)}")
+    extra = {k: v for k, v in values.items() if k.startswith(PER_DIM)}
+    return {c: values.get(c, math.nan) for c in COLUMNS} | extra
 
 
 def check_metrics(path: str | Path, outer: int | None = None) -> list[dict]:

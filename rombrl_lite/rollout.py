@@ -13,8 +13,9 @@ Exploration modes:
 
 * ``"policy"``: sample the policy's Gaussian (on-policy TRPO). The stored action is the raw
   sample, since TRPO's likelihood ratio needs it; the environment receives it clipped to bounds.
-* ``"paper"``: a = clip(μ(h, s) + σ·ε, low, high), ε ~ N(0, I), σ = noise_scale·U(0, 1) redrawn
-  every step and environment (noise_scale = 3 in the original code; docs/method.md §4). This is
+* ``"random_std"``: a = clip(μ(h, s) + σ·ε, low, high), ε ~ N(0, I), σ = noise_scale·U(0, 1)
+  redrawn every step and environment (noise_scale = 3 in the original code, :data:`NOISE_SCALE`;
+  docs/method.md §4). This is
   how the model-based loop gathers real data; the stored action is the clipped one.
 * ``"deterministic"``: the mean μ(h, s), clipped (evaluation).
 """
@@ -32,7 +33,10 @@ from .checks import check_choice, check_int
 from .policies import Policy
 from .trajectories import Trajectories
 
-EXPLORATION = ("policy", "paper", "deterministic")
+EXPLORATION = ("policy", "random_std", "deterministic")
+#: σ's scale of the "random_std" exploration: the original code's 3 (the model-based loop's
+#: ``noise_scale`` setting defaults to it).
+NOISE_SCALE = 3.0
 
 
 def _check(envs: Sequence[gym.Env], policy: Policy, horizon: int, n_episodes: int | None,
@@ -80,7 +84,7 @@ def _wave(envs: Sequence[gym.Env], policy: Policy, horizon: int, exploration: st
             executed = torch.clamp(action, low, high)
         else:
             mean, state = policy.act(obs, prev, state, deterministic=True)
-            if exploration == "paper":
+            if exploration == "random_std":
                 sigma = noise_scale * torch.rand(B, 1, generator=gen)
                 mean = mean + sigma * torch.randn(mean.shape, generator=gen)
             action = executed = torch.clamp(mean, low, high)
@@ -105,7 +109,7 @@ def _wave(envs: Sequence[gym.Env], policy: Policy, horizon: int, exploration: st
 
 def collect(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
             n_episodes: int | None = None, min_steps: int | None = None,
-            exploration: str = "policy", seed: int = 0, noise_scale: float = 3.0,
+            exploration: str = "policy", seed: int = 0, noise_scale: float = NOISE_SCALE,
             progress: bool = False) -> Trajectories:
     """Collect whole episodes of at most ``horizon`` steps on real environments.
 
@@ -132,3 +136,19 @@ def collect(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
         bar.update(B if n_episodes is not None else new_steps)
     bar.close()
     return Trajectories.from_episodes(episodes)  # padded to the longest episode
+
+
+def evaluate(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int, n_episodes: int,
+             seed: int = 0) -> dict[str, float]:
+    """The deterministic policy (its mean action, clipped) on ``n_episodes`` real episodes from
+    the start states ``seed`` gives: the returns' mean and (population) std, the mean episode
+    length, the fraction of episodes the env's termination ended before T (of these tasks only
+    Ant's and Backward Ant's torso height does), and the real ``steps`` they took."""
+    batch = collect(envs, policy, horizon, n_episodes=n_episodes, exploration="deterministic",
+                    seed=seed)
+    returns, lengths = batch.episode_returns(), batch.mask.sum(1)
+    return {"eval_return_mean": float(returns.mean()),
+            "eval_return_std": float(returns.std(unbiased=False)),
+            "eval_len_mean": float(lengths.float().mean()),
+            "eval_done_frac": float((lengths < horizon).float().mean()),
+            "steps": batch.n_steps}

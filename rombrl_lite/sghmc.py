@@ -88,6 +88,14 @@ def tensor_keys(step_key: int, count: int) -> list[int]:
             for j in range(count)]
 
 
+
+def check_mdecay(mdecay: float, where: str = "") -> None:
+    """The momentum decay m must lie in (0, 1): m = 1 stops the chain's momentum at once, m = 0
+    never damps it."""
+    check_positive("mdecay", mdecay, where=where)
+    if mdecay >= 1:
+        raise ValueError(f"{where}mdecay must be in (0, 1), got {mdecay!r}")
+
 class SGHMC(Optimizer):
     """Scale-adapted SGHMC sampler; ``step()`` moves the chain one step.
 
@@ -124,9 +132,7 @@ class SGHMC(Optimizer):
         noise: str = "torch",
     ) -> None:
         check_positive("lr", lr, where="SGHMC: ")
-        check_positive("mdecay", mdecay, where="SGHMC: ")
-        if mdecay >= 1:
-            raise ValueError(f"SGHMC: mdecay must be in (0, 1), got {mdecay}")
+        check_mdecay(mdecay, where="SGHMC: ")
         if grad_clip is not None:
             check_positive("grad_clip", grad_clip, where="SGHMC: ")
         check_positive("scale", scale, where="SGHMC: ")

@@ -47,6 +47,9 @@ from .policies import Policy
 from .trajectories import Trajectories, concat
 
 ROOT_SAMPLING = ("per_trajectory", "per_batch", "per_step")
+#: The defaults of :func:`simulate` and of the run setting: a model drawn at the root of every
+#: trajectory (the paper's Algorithm 2), the n trajectories dealt out evenly over the k models.
+PAPER_ROOT_SAMPLING, BALANCED = "per_trajectory", True
 SIM_EXPLORATION = ("policy", "deterministic")
 
 
@@ -102,9 +105,9 @@ def _check(models: SampledModels, policy: Policy, task: TaskSpec, start_states: 
 
 @torch.no_grad()
 def simulate(models: SampledModels, policy: Policy, task: TaskSpec, start_states: torch.Tensor,
-             horizon: int, root_sampling: str = "per_trajectory",
+             horizon: int, root_sampling: str = PAPER_ROOT_SAMPLING,
              generator: torch.Generator | None = None, exploration: str = "policy",
-             balanced: bool = True, sample_noise: bool = False) -> Simulation:
+             balanced: bool = BALANCED, sample_noise: bool = False) -> Simulation:
     """Simulate one fictitious episode from each row of ``start_states`` [n, obs_dim].
 
     Args:
@@ -145,8 +148,8 @@ def simulate(models: SampledModels, policy: Policy, task: TaskSpec, start_states
 @torch.no_grad()
 def simulate_steps(models: SampledModels, policy: Policy, task: TaskSpec,
                    start_pool: torch.Tensor, horizon: int, steps: int, refill: bool = True,
-                   root_sampling: str = "per_trajectory",
-                   generator: torch.Generator | None = None, balanced: bool = True,
+                   root_sampling: str = PAPER_ROOT_SAMPLING,
+                   generator: torch.Generator | None = None, balanced: bool = BALANCED,
                    sample_noise: bool = False) -> Simulation:
     """One TRPO batch: n = max(steps // T, 1) trajectories from start states drawn with
     replacement from ``start_pool`` [m, obs_dim] (sampling the policy's Gaussian).

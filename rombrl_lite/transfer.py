@@ -12,7 +12,9 @@ streams, and the counters: the target's ``real_steps`` count only its own real s
 source's are in the source's metrics). The source must be the same method, the same robot
 (observation and action sizes) and the same dynamics network settings. The target's config.json
 records which run the source was (:func:`source_identity`): re-using a finished target checks
-that, not the path as typed, which may name another run from another working directory.
+that, not the path as typed, which may name another run from another working directory. This
+module reads the source's config.json and DONE (cheap, before any work); the driver loads its
+checkpoint when the target starts (:func:`rombrl_lite.experiment.source_state`).
 """
 
 from __future__ import annotations
@@ -21,9 +23,10 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-from .config import ExperimentConfig, ModelBasedSettings, resolve
+from .algorithms import ModelBasedSettings
+from .config import ExperimentConfig, resolve
 from .envs import get_task
-from .results import BadRunFolder, CorruptCheckpoint, load_checkpoint, read_config
+from .results import BadRunFolder, read_config
 
 
 def check_source(cfg: ExperimentConfig, settings: ModelBasedSettings) -> ExperimentConfig:
@@ -75,28 +78,3 @@ def source_identity(source_dir: str | Path) -> dict[str, str]:
 
 def _dynamics_dict(settings: ModelBasedSettings) -> dict[str, Any]:
     return {"hidden": list(settings.dynamics.hidden), "activation": settings.dynamics.activation}
-
-
-def source_state(source_dir: str | Path) -> dict[str, Any]:
-    """What the target keeps from the source's last checkpoint (weights_only load). Needed only
-    to start a target run: a finished target re-uses its results without it. Every problem is
-    named as the SOURCE run's (its file, and to re-run the source), not this run's."""
-    path = Path(source_dir) / "checkpoint.pt"
-    where = f"option transfer_from={str(source_dir)!r}"
-    redo = "re-run the source run (delete its folder and run it again), or restore the file"
-    if not path.is_file():
-        raise ValueError(f"{where}: the source run's checkpoint.pt is missing (only the "
-                         f"summaries were kept?); {redo}")
-    state = load_checkpoint(path, hint=f"This is the transfer SOURCE's file ({where}): {redo}.")
-    try:
-        algorithm = state["algorithm"]
-        missing = [k for k in ("x", "y", "starts") if k not in algorithm["data"]]
-        if missing:
-            raise KeyError(f"data.{missing[0]}")
-        return {"dynamics": algorithm["dynamics"], "data": algorithm["data"],
-                "models": algorithm.get("models")}
-    except (KeyError, TypeError, AttributeError) as err:
-        what = f"no entry {err.args[0]!r}" if isinstance(err, KeyError) and err.args else \
-            "not a run's state"
-        raise CorruptCheckpoint(f"{path}, the transfer source's checkpoint ({where}), holds no "
-                                f"model-based run state ({what}); {redo}") from None

@@ -29,7 +29,7 @@ FVP_MODES = ("exact", "finite_difference")
 BASELINE_FITS = ("this_batch", "previous_batch")
 
 
-@dataclass
+@dataclass(frozen=True)
 class TRPOConfig:
     """TRPO hyper-parameters; defaults are the paper's (docs/method.md §4)."""
 
@@ -84,7 +84,7 @@ class TRPOConfig:
 
 
 # ----------------------------------------------------------------------------- advantages
-def reward_to_go(rewards: Tensor, mask: Tensor, gamma: float = 1.0) -> Tensor:
+def reward_to_go(rewards: Tensor, mask: Tensor, gamma: float) -> Tensor:
     """R_t = Σ_{l≥0} γ^l r_{t+l} over the valid steps of each episode; 0 on padding."""
     r = rewards * mask
     out = torch.zeros_like(r)

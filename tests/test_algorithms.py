@@ -6,7 +6,6 @@ import math
 import pytest
 import torch
 
-from rombrl_lite.algorithms import me_trpo, rombrl
 from rombrl_lite.config import METHODS, MODEL_FREE, ExperimentConfig, resolve
 from rombrl_lite.experiment import make_algorithm as build
 
@@ -158,17 +157,14 @@ def test_settings_follow_the_paper_and_the_profile():
     assert quick.root_sampling == "per_batch"
 
 
-def test_named_entry_points_build_their_own_methods_only():
+def test_each_method_gets_its_own_dynamics_and_policy():
     from rombrl_lite.bnn import BNN
     from rombrl_lite.ensemble import Ensemble
 
-    assert isinstance(rombrl(cfg("bnn_lstm")).dynamics, BNN)
-    assert rombrl(cfg("online_bnn_mlp")).policy.recurrent is False
-    assert isinstance(me_trpo(cfg("me_trpo")).dynamics, Ensemble)
-    with pytest.raises(ValueError, match=r"rombrl\(cfg\) runs the bnn methods, got 'me_trpo'"):
-        rombrl(cfg("me_trpo"))
-    with pytest.raises(ValueError, match=r"me_trpo\(cfg\) runs the ensemble methods, got 'ppo'"):
-        me_trpo(cfg("ppo"))
+    assert isinstance(build(cfg("bnn_lstm")).dynamics, BNN)
+    assert build(cfg("bnn_lstm")).policy.recurrent is True
+    assert build(cfg("online_bnn_mlp")).policy.recurrent is False
+    assert isinstance(build(cfg("me_trpo")).dynamics, Ensemble)
 
 
 @pytest.mark.parametrize("method", ["online_bnn_lstm", "online_me_trpo"])

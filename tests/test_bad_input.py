@@ -174,9 +174,9 @@ def short_metrics(folder: Path) -> None:  # a finished run one row short
 
 def drop_column(folder: Path) -> None:
     rows = read_metrics(folder / "metrics.csv")
-    from rombrl_lite.results import write_metrics
+    from rombrl_lite.results import write_csv
 
-    write_metrics(folder / "metrics.csv", [{k: v for k, v in r.items()
+    write_csv(folder / "metrics.csv", [{k: v for k, v in r.items()
                                             if k != "train_transitions"} for r in rows])
 
 
@@ -344,11 +344,11 @@ def edit_row(change: Callable[[list[str]], None]):
 
 
 def nan_return(folder: Path) -> None:
-    from rombrl_lite.results import write_metrics
+    from rombrl_lite.results import write_csv
 
     rows = read_metrics(folder / "metrics.csv")
     rows[1]["eval_return_mean"] = float("nan")
-    write_metrics(folder / "metrics.csv", rows)
+    write_csv(folder / "metrics.csv", rows)
 
 
 def edit_config(change: Callable[[dict], None]):
@@ -403,10 +403,10 @@ def damaged_config_kept(tmp: Path, finished: Path) -> None:
 
 def without_column(name: str):
     def damage(folder: Path) -> None:
-        from rombrl_lite.results import write_metrics
+        from rombrl_lite.results import write_csv
 
         rows = read_metrics(folder / "metrics.csv")
-        write_metrics(folder / "metrics.csv", [{k: v for k, v in r.items() if k != name}
+        write_csv(folder / "metrics.csv", [{k: v for k, v in r.items() if k != name}
                                                for r in rows])
     return damage
 

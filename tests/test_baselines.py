@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rombrl_lite.baselines import PPOBaseline
-from rombrl_lite.config import ExperimentConfig
+from rombrl_lite.config import ExperimentConfig, resolve
 
 
 def _episode_rewards(env, seed: int) -> list[float]:
@@ -25,7 +25,7 @@ def test_ppo_trains_on_the_env_options_it_is_evaluated_on():
     last step included."""
     cfg = ExperimentConfig("diff_drive", "ppo", "smoke", seed=0,
                            options={"terminal_penalty": True})
-    algo = PPOBaseline(cfg)
+    algo = PPOBaseline(cfg, resolve(cfg))
     train, evaluation = _episode_rewards(algo.train_env, 5), _episode_rewards(algo.env, 5)
     assert len(train) == cfg.budget.horizon
     assert train == evaluation

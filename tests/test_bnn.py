@@ -167,7 +167,7 @@ def test_residual_needs_state_in_input():
 
 
 def test_toy_data_is_the_authors_function():
-    from rombrl_lite.envs.toy import TOY_X, toy_data, toy_function, toy_grid
+    from rombrl_lite.toy import TOY_X, toy_data, toy_function, toy_grid
 
     x, y = toy_data()
     assert x.shape == y.shape == (7, 1)

@@ -8,15 +8,15 @@ import pytest
 from rombrl_lite.config import (
     METHODS,
     MODEL_FREE,
-    PAPER_TABLE,
+    PAPER_TASKS,
     Budget,
     ExperimentConfig,
     coerce,
-    diff_dicts,
     option_names,
     resolve,
     resolved_dict,
 )
+from rombrl_lite.records import diff_dicts
 
 
 def test_paper_profile_is_the_appendix_table():
@@ -33,28 +33,29 @@ def test_paper_profile_is_the_appendix_table():
     }
     # the original code's held-out transitions on top of the training ones
     holdout = {"diff_drive": 100}
-    assert set(PAPER_TABLE) == set(expected)
+    assert set(PAPER_TASKS) == set(expected)
     for task, (T, scale, rollout, outer, samples, inner) in expected.items():
         cfg = ExperimentConfig(task, "bnn_lstm", profile="paper")
         b = cfg.budget
-        assert (b.horizon, b.rollout, b.outer, b.samples, b.inner) == (
+        assert (b.horizon, b.transitions, b.outer, b.sim_steps, b.inner) == (
             T, rollout, outer, samples, inner), task
         assert b.holdout == holdout.get(task, 1000), task
         assert resolve(cfg).dynamics.scale == scale, task
 
 
 def test_smoke_and_quick_are_smaller_than_paper():
-    for task in PAPER_TABLE:
+    for task in PAPER_TASKS:
         paper = ExperimentConfig(task, "bnn_mlp", profile="paper").budget
         for profile in ("smoke", "quick"):
             b = ExperimentConfig(task, "bnn_mlp", profile=profile).budget
             assert b.horizon == paper.horizon
-            assert b.outer <= paper.outer and b.samples <= paper.samples and b.inner <= paper.inner
+            assert b.outer <= paper.outer and b.sim_steps <= paper.sim_steps \
+                and b.inner <= paper.inner
         # quick keeps the paper's data per iteration (real Rollout and held-out, simulated
         # Samples) and cuts only the number of outer and TRPO iterations
         quick = ExperimentConfig(task, "bnn_mlp", profile="quick").budget
-        assert (quick.rollout, quick.holdout, quick.samples) == (
-            paper.rollout, paper.holdout, paper.samples), task
+        assert (quick.transitions, quick.holdout, quick.sim_steps) == (
+            paper.transitions, paper.holdout, paper.sim_steps), task
 
 
 @pytest.mark.parametrize(
@@ -74,7 +75,7 @@ def test_smoke_and_quick_are_smaller_than_paper():
         (dict(task="hopper", method="trpo",
               budget=Budget(100, 2000, 3, 1000, 10, holdout=-1)), r"budget.holdout must be"),
         (dict(task="hopper", method="trpo",
-              budget=Budget(100, 50, 3, 1000, 10)), r"budget.rollout \(50\) is shorter"),
+              budget=Budget(100, 50, 3, 1000, 10)), r"budget.transitions \(50\) is shorter"),
         (dict(task="hopper", method="trpo",
               budget=Budget(500, 2000, 3, 1000, 10)), r"horizon 500 differs .* 100"),
     ],
@@ -97,22 +98,96 @@ def test_run_dir_layout(tmp_path):
     assert cfg.run_dir(tmp_path) == tmp_path / "forward" / "hopper" / "bnn_mlp_x5" / "seed2"
 
 
+def _literal_defaults(path):
+    """(function, parameter, default) for every keyword default of a file's functions that is
+    a literal (a constant, or a tuple of constants), not a name."""
+    import ast
+
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            args = node.args
+            positional = args.posonlyargs + args.args
+            pairs = list(zip(positional[len(positional) - len(args.defaults):], args.defaults,
+                             strict=True)) + list(zip(args.kwonlyargs, args.kw_defaults,
+                                                      strict=True))
+            for arg, default in pairs:
+                if default is not None and all(isinstance(n, (ast.Constant, ast.Tuple, ast.Load))
+                                               for n in ast.walk(default)):
+                    out.append((node.name, arg.arg, ast.literal_eval(default)))
+    return out
+
+
 def test_every_setting_is_declared_once_and_recorded():
-    # each flat option names exactly one field of one node class of the tree
+    """A setting's default is declared in one place: no function of the package repeats it as a
+    literal keyword default under the setting's name (a default that is the setting's own
+    value refers to one named constant, e.g. rollout.NOISE_SCALE); False and None are exempt (an
+    option switched off, or not given, is no value of the paper's). And the resolved tree
+    records the profile's model size, the task's facts and the options."""
+    from pathlib import Path
+
+    import rombrl_lite
     from rombrl_lite import config
 
-    owners: dict[str, list[str]] = {}
-    for cls in config._NODES:
-        for name in config._leaves(cls):
-            owners.setdefault(name, []).append(cls.__name__)
-    shared = {"BNNConfig", "EnsembleConfig"}  # both inherit ModelConfig's fields
-    for name, classes in owners.items():
-        assert len(classes) == 1 or set(classes) <= shared, (name, classes)
+    declared = {}
+    for method in METHODS:
+        for cls in config.tree_nodes(method).values():
+            for f in dataclasses.fields(cls):
+                if f.default is not dataclasses.MISSING:
+                    declared[f.name] = f.default
+    package = Path(rombrl_lite.__file__).parent
+    repeated = [(str(path.relative_to(package)), fn, name, value)
+                for path in sorted(package.rglob("*.py"))
+                for fn, name, value in _literal_defaults(path)
+                if name in declared and value == declared[name] and value is not False
+                and value is not None]
+    assert not repeated, repeated
+    # the horizon has one owner, the task: the budget takes it from there
+    from rombrl_lite.envs import get_task
+    for task in config.TASK_ROWS:
+        assert ExperimentConfig(task, "bnn_mlp", "paper").budget.horizon == \
+            get_task(config.paper_row(task)).horizon
+    assert not any(f.name == "horizon" for f in dataclasses.fields(config.TaskRow))
     # the resolved tree records the profile's model size, the task facts and the options
     doc = resolved_dict(ExperimentConfig("hopper", "bnn_mlp", "quick", options={"grad_clip": 10}))
     dyn = doc["settings"]["dynamics"]
     assert dyn["hidden"] == [256, 256] and dyn["sghmc_lr"] == 1e-3 and dyn["grad_clip"] == 10.0
     assert doc["budget"]["holdout"] == 1000
+
+
+def test_the_literal_default_finder_finds_a_repeated_default(tmp_path):
+    path = tmp_path / "m.py"
+    path.write_text("X = 3.0\ndef f(a, noise_scale=3.0, b=X, *, hidden=(8, 8), c=None):\n"
+                    "    pass\n")
+    assert _literal_defaults(path) == [("f", "noise_scale", 3.0), ("f", "hidden", (8, 8)),
+                                       ("f", "c", None)]
+
+
+def test_options_are_dotted_paths_or_unambiguous_names():
+    dotted = resolve(ExperimentConfig("hopper", "bnn_mlp", "smoke",
+                                      options={"dynamics.sghmc_lr": 5e-4, "policy.init_std": 0.5,
+                                               "sim_refill": False}))
+    flat = resolve(ExperimentConfig("hopper", "bnn_mlp", "smoke",
+                                    options={"sghmc_lr": 5e-4, "init_std": 0.5,
+                                             "sim_refill": False}))
+    assert dotted == flat and dotted.dynamics.sghmc_lr == 5e-4 and dotted.policy.init_std == 0.5
+    with pytest.raises(ValueError, match=r"option 'trpo.sghmc_lr' does not apply to method "
+                                         r"'bnn_mlp'"):
+        resolve(ExperimentConfig("hopper", "bnn_mlp", "smoke", options={"trpo.sghmc_lr": 1e-3}))
+    with pytest.raises(ValueError, match=r"option 'dynamics.sghmc_lr' must be a number"):
+        resolve(ExperimentConfig("hopper", "bnn_mlp", "smoke",
+                                 options={"dynamics.sghmc_lr": "fast"}))
+
+
+def test_a_name_two_fields_share_must_be_given_as_a_path(monkeypatch):
+    from rombrl_lite import config
+
+    fields = {"dynamics.scale": ("dynamics", "scale", float), "trpo.scale": ("trpo", "scale",
+                                                                             float)}
+    with pytest.raises(ValueError, match=r"option 'scale' is ambiguous for method 'bnn_mlp': "
+                                         r"say dynamics.scale or trpo.scale"):
+        config._route("scale", fields, "bnn_mlp")
+    assert config._route("trpo.scale", fields, "bnn_mlp") == "trpo.scale"
 
 
 def _example(annotation):
@@ -127,25 +202,21 @@ def test_every_option_is_checked_against_its_declared_type(method):
     """One rule for every option of every method: wrong types are refused, naming the option."""
     from rombrl_lite import config
 
-    classes = config._node_classes(config.METHOD_SPECS[method], method)
-    for cls in classes:
-        hints = typing.get_type_hints(cls)
-        for name in config._leaves(cls):
-            tp = hints[name]
-            plain = [tp] if typing.get_origin(tp) is tuple else (
-                [a for a in typing.get_args(tp) if a is not type(None)] or [tp])
-            if plain[0] is bool:
-                bad = ["false-ish", 0, 1.0, "no"]
-            elif plain[0] in (int, float):
-                bad = [True, "abc", [1]]
-            elif plain[0] is str:
-                bad = [5, True]
-            else:  # tuple[int, ...]
-                bad = [5, "256", [1.5], []]
-            for value in bad:
-                with pytest.raises(ValueError, match=f"option '{name}'"):
-                    coerce(name, value, tp)
-            assert coerce(name, _example(tp), tp) is not None or _example(tp) is None
+    for _, name, tp in config.option_fields(method).values():
+        plain = [tp] if typing.get_origin(tp) is tuple else (
+            [a for a in typing.get_args(tp) if a is not type(None)] or [tp])
+        if plain[0] is bool:
+            bad = ["false-ish", 0, 1.0, "no"]
+        elif plain[0] in (int, float):
+            bad = [True, "abc", [1]]
+        elif plain[0] is str:
+            bad = [5, True]
+        else:  # tuple[int, ...]
+            bad = [5, "256", [1.5], []]
+        for value in bad:
+            with pytest.raises(ValueError, match=f"option '{name}'"):
+                coerce(name, value, tp)
+        assert coerce(name, _example(tp), tp) is not None or _example(tp) is None
 
 
 def test_bool_options_accept_only_true_and_false():
@@ -256,7 +327,7 @@ def test_every_committed_run_config_still_resolves_to_its_recorded_tree():
     since at its default aside), so the folders are re-used, not refused."""
     from pathlib import Path
 
-    from rombrl_lite.config import added_since, unread_settings
+    from rombrl_lite.records import added_since, unread_settings
     from rombrl_lite.results import read_config
 
     root = Path(__file__).resolve().parent.parent / "results"
@@ -279,13 +350,17 @@ def test_quick_keeps_the_behaviour_of_its_committed_runs_and_the_others_the_orig
         method):
     """The original code's rules of 2026-12-21 are the defaults (smoke, paper); quick keeps the
     behaviour its committed runs were made with, for every method that reads the setting."""
-    from rombrl_lite.config import BEFORE_ORIGINAL_RULES, added_since, leaf_default
+    from rombrl_lite.config import BEFORE_ORIGINAL_RULES
+    from rombrl_lite.records import added_since, declared_default
 
     def leaves(settings):
         flat = {}
-        for node in (settings, settings.policy, getattr(settings, "dynamics", None)):
+        for path, node in (("", settings), ("policy.", settings.policy),
+                           ("dynamics.", getattr(settings, "dynamics", None)),
+                           ("trpo.", getattr(settings, "trpo", None))):
             if node is not None:
-                flat |= {f.name: getattr(node, f.name) for f in dataclasses.fields(node)}
+                flat |= {f.name: (path + f.name, getattr(node, f.name))
+                         for f in dataclasses.fields(node)}
         return flat
 
     for profile in ("smoke", "quick", "paper"):
@@ -293,10 +368,12 @@ def test_quick_keeps_the_behaviour_of_its_committed_runs_and_the_others_the_orig
         for name, before in BEFORE_ORIGINAL_RULES.items():
             if name not in got:
                 continue  # a setting this method does not have (trpo: no dynamics)
+            path, value = got[name]
             if profile == "quick":
-                assert got[name] == before, (profile, name)
+                assert value == before, (profile, name)
             else:
-                assert got[name] == leaf_default(name) != before, (profile, name)
+                assert value == declared_default(f"resolved.settings.{path}") != before, \
+                    (profile, name)
     # a stored config without the field ran with the old behaviour: quick's, not paper's
     assert added_since("<missing>", False, "resolved.settings.sim_refill")
     assert not added_since("<missing>", True, "resolved.settings.sim_refill")

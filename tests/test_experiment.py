@@ -42,7 +42,7 @@ def test_results_format_and_reuse(tmp_path):
     rows = read_metrics(folder / "metrics.csv")
     assert [r["iteration"] for r in rows] == list(range(cfg.budget.outer))
     steps = [r["real_steps"] for r in rows]
-    assert steps == sorted(steps) and steps[0] >= cfg.budget.rollout
+    assert steps == sorted(steps) and steps[0] >= cfg.budget.transitions
     for key in ("eval_return_mean", "eval_return_std", "model_nll", "model_mse", "wall_s"):
         assert key in rows[0]
     stamp = (folder / "DONE").stat().st_mtime_ns
@@ -118,8 +118,9 @@ def test_a_changed_profile_model_refuses_reuse_naming_the_field(tmp_path, monkey
     folder = run(cfg, out_dir=tmp_path / "run", progress=False)
     doc = json.loads((folder / "config.json").read_text())
     assert doc["resolved"]["settings"]["dynamics"]["hidden"] == [32, 32]  # smoke's model size
-    changed = dict(config.PROFILE_SETTINGS["smoke"], hidden=(64, 64))
-    monkeypatch.setitem(config.PROFILE_SETTINGS, "smoke", changed)
+    smoke = config.PROFILE_CHANGES["smoke"]
+    changed = dict(smoke, settings=dict(smoke["settings"], hidden=(64, 64)))
+    monkeypatch.setitem(config.PROFILE_CHANGES, "smoke", changed)
     with pytest.raises(ConfigMismatch, match=r"resolved\.settings\.dynamics\.hidden is \[32, 32\] "
                                              r"there but \[64, 64\] here"):
         run(cfg, out_dir=folder, progress=False)

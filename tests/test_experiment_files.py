@@ -12,7 +12,7 @@ from rombrl_lite.results import (
     load_checkpoint,
     read_metrics,
     save_checkpoint,
-    write_metrics,
+    write_csv,
 )
 
 
@@ -55,7 +55,7 @@ def test_unsafe_pickle_is_refused(tmp_path):
 def test_metrics_round_trip(tmp_path):
     rows = [{"iteration": 0, "real_steps": 400, "eval_return_mean": -3.25},
             {"iteration": 1, "real_steps": 800, "eval_return_mean": 2.0, "model_nll": 0.5}]
-    write_metrics(tmp_path / "metrics.csv", rows)
+    write_csv(tmp_path / "metrics.csv", rows)
     back = read_metrics(tmp_path / "metrics.csv")
     assert back[0]["real_steps"] == 400 and back[1]["model_nll"] == 0.5
     assert back[0]["model_nll"] == ""  # a column that appears later is empty before

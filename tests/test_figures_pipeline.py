@@ -26,8 +26,8 @@ from pathlib import Path
 
 import pytest
 
-from rombrl_lite import notebooks
-from rombrl_lite.notebooks import REPO, NotebookFailed, execute, list_notebooks, regenerate_figures
+from rombrl_lite import figures
+from rombrl_lite.figures import REPO, NotebookFailed, execute, list_notebooks, regenerate_figures
 
 NOTEBOOKS = list_notebooks()
 PARAMETERS = '''# %% tags=["parameters"]
@@ -82,9 +82,9 @@ def test_smoke_figures_by_default_go_where_the_notebooks_put_smoke(monkeypatch):
         told["results_dir"] = Path(results_dir).resolve()
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         (Path(out_dir) / name).write_text(profile)
-        return notebooks.NotebookRun(source.stem, Path(out_dir) / name, 0.0)
+        return figures.NotebookRun(source.stem, Path(out_dir) / name, 0.0)
 
-    monkeypatch.setattr(notebooks, "execute", stand_in)
+    monkeypatch.setattr(figures, "execute", stand_in)
     smoke = REPO / "notebooks" / "_build" / "smoke"
     try:
         assert cli.main(["figures", "--profile", "smoke", "--only", "01", "--no-progress"]) == 0
@@ -93,7 +93,7 @@ def test_smoke_figures_by_default_go_where_the_notebooks_put_smoke(monkeypatch):
     finally:
         (smoke / "figures" / name).unlink(missing_ok=True)
     assert not (REPO / "figures" / name).exists()
-    assert notebooks.output_dirs("quick") == notebooks.output_dirs("paper") == (
+    assert figures.output_dirs("quick") == figures.output_dirs("paper") == (
         REPO / "figures", REPO / "results")
 
 
@@ -137,7 +137,7 @@ time.sleep(120)
 ''')
     figures = old_figures(tmp_path / "fig", "a.png")
     code = ("import sys\nfrom pathlib import Path\n"
-            "from rombrl_lite.notebooks import regenerate_figures\n"
+            "from rombrl_lite.figures import regenerate_figures\n"
             "regenerate_figures('smoke', None, Path(sys.argv[1]), Path(sys.argv[2]), "
             "progress=False, notebooks_dir=Path(sys.argv[3]), build_dir=Path(sys.argv[4]))")
     run = subprocess.Popen([sys.executable, "-c", code, str(figures), str(tmp_path / "res"),

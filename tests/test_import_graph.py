@@ -23,6 +23,8 @@ def _imports(path: Path, name: str, nested: bool) -> set[str]:
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     found = set()
     tree = ast.parse(path.read_text())
+    for block in [n for n in tree.body if _type_checking_only(n)]:
+        tree.body.remove(block)  # never executed: names for the type checker only
     for node in ast.walk(tree) if nested else tree.body:
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names if a.name.startswith("rombrl_lite")}
@@ -36,6 +38,12 @@ def _imports(path: Path, name: str, nested: bool) -> set[str]:
                 found.add(target)
                 found |= {f"{target}.{a.name}" for a in node.names}
     return found
+
+
+def _type_checking_only(node: ast.stmt) -> bool:
+    """``if TYPE_CHECKING:`` at module level: imports that never run."""
+    return isinstance(node, ast.If) and isinstance(node.test, ast.Name) \
+        and node.test.id == "TYPE_CHECKING" and not node.orelse
 
 
 def graph(nested: bool = False) -> dict[str, set[str]]:
@@ -76,6 +84,10 @@ def test_the_package_has_no_import_circle(nested):
     edges = graph(nested)
     assert "rombrl_lite.algorithms" in edges and edges["rombrl_lite.algorithms"], \
         "the graph reader found no imports"
-    # experiment imports the algorithms inside make_algorithm only: seen exactly when nested
-    assert ("rombrl_lite.algorithms" in edges["rombrl_lite.experiment"]) == nested
+    # config imports the settings nodes from the modules they configure, and those modules
+    # name ExperimentConfig for the type checker only: seen neither way
+    assert "rombrl_lite.algorithms" in edges["rombrl_lite.config"]
+    assert "rombrl_lite.config" not in edges["rombrl_lite.algorithms"]
+    # the CLI reads the notebooks' pipeline only inside its commands: seen exactly when nested
+    assert ("rombrl_lite.figures" in edges["rombrl_lite.cli"]) == nested
     assert _cycle(edges) is None, f"import circle: {' -> '.join(_cycle(edges))}"

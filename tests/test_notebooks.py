@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from rombrl_lite.notebooks import (
+from rombrl_lite.figures import (
     REPO,
     NotebookFailed,
     execute,
@@ -184,7 +184,7 @@ def test_figures_pass_the_seeds_to_the_notebooks_and_refuse_bad_ones(tmp_path):
 def test_two_figure_runs_at_once_build_in_their_own_folders(tmp_path):
     folder = _tiny(tmp_path)
     code = ("import sys\nfrom pathlib import Path\n"
-            "from rombrl_lite.notebooks import regenerate_figures\n"
+            "from rombrl_lite.figures import regenerate_figures\n"
             "regenerate_figures('smoke', None, Path(sys.argv[1]), Path(sys.argv[1]), "
             "progress=False, notebooks_dir=Path(sys.argv[2]))")
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / f"out{i}"), str(folder)],

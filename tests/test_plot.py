@@ -12,7 +12,7 @@ import pytest
 from rombrl_lite.config import ExperimentConfig
 from rombrl_lite.experiment import check_config
 from rombrl_lite.plotting import plot_runs, reference_points, runs_figure
-from rombrl_lite.results import write_metrics
+from rombrl_lite.results import write_csv
 
 
 def _run_folder(root, seed, returns, task="hopper", method="bnn_lstm"):
@@ -21,7 +21,7 @@ def _run_folder(root, seed, returns, task="hopper", method="bnn_lstm"):
     folder = cfg.run_dir(root)
     folder.mkdir(parents=True)
     (folder / "config.json").write_text(json.dumps(check_config(cfg)))
-    write_metrics(folder / "metrics.csv", [
+    write_csv(folder / "metrics.csv", [
         {"iteration": i, "train_transitions": 2000 * (i + 1), "real_steps": 3100 * (i + 1),
          "eval_return_mean": r, "eval_return_std": 1.0} for i, r in enumerate(returns)])
     (folder / "DONE").write_text("done\n")

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from rombrl_lite.baselines import evaluate, train_trpo
+from rombrl_lite.baselines import train_trpo
 from rombrl_lite.policies import GaussianLSTMPolicy, GaussianMLPPolicy
-from rombrl_lite.rollout import collect
+from rombrl_lite.rollout import collect, evaluate
 
 
 def _pendulum(n=2):
@@ -20,7 +20,7 @@ def _policy(kind, obs_dim=3, seed=0):
     return (GaussianMLPPolicy if kind == "mlp" else GaussianLSTMPolicy)(obs_dim, 1)
 
 
-@pytest.mark.parametrize("mode", ["policy", "paper", "deterministic"])
+@pytest.mark.parametrize("mode", ["policy", "random_std", "deterministic"])
 def test_same_seed_same_data(mode):
     pol = _policy("lstm")
     a = collect(_pendulum(), pol, horizon=20, n_episodes=3, exploration=mode, seed=7)
@@ -48,9 +48,9 @@ def test_transitions_are_consistent_and_replayable():
         assert np.isclose(r, float(batch.rewards[0, t]), atol=1e-4)
 
 
-def test_paper_noise_is_large_and_clipped_to_bounds():
+def test_random_std_noise_is_large_and_clipped_to_bounds():
     pol = _policy("mlp")
-    batch = collect(_pendulum(), pol, horizon=50, n_episodes=4, exploration="paper", seed=0)
+    batch = collect(_pendulum(), pol, horizon=50, n_episodes=4, exploration="random_std", seed=0)
     a = batch.actions[batch.mask]
     assert float(a.abs().max()) <= 2.0 and float(a.abs().max()) == 2.0  # Pendulum bounds ±2
     with torch.no_grad():
@@ -98,7 +98,7 @@ def test_train_trpo_rows_and_determinism():
         rows = train_trpo(lambda: gym.make("Pendulum-v1"), pol, iterations=2,
                           steps_per_iter=100, horizon=25, seed=3, progress=False, n_envs=2,
                           eval_episodes=2)
-        return rows, evaluate(_pendulum(1), pol, 25, 2, seed=0)[0]
+        return rows, evaluate(_pendulum(1), pol, 25, 2, seed=0)["eval_return_mean"]
 
     (rows, ev), (rows2, ev2) = run(), run()
     assert [r["real_steps"] for r in rows] == [100, 200]

@@ -20,9 +20,10 @@ from rombrl_lite.results import (
     BadRunFolder,
     atomic_write_text,
     load_checkpoint,
+    read_config,
     read_metrics,
     read_runs,
-    write_metrics,
+    write_csv,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -101,7 +102,7 @@ def test_the_curve_follows_no_link_planted_at_its_temporary_name(tmp_path):
     folder.mkdir()
     cfg = ExperimentConfig("diff_drive", "me_trpo", "smoke", seed=0)
     (folder / "config.json").write_text(json.dumps(check_config(cfg)))
-    write_metrics(folder / "metrics.csv", _metrics_rows(2))
+    write_csv(folder / "metrics.csv", _metrics_rows(2))
     (folder / ".curve.png.tmp").symlink_to(victim)
     plot_run(folder)
     assert victim.read_text() == "precious\n"
@@ -112,14 +113,14 @@ def test_the_curve_follows_no_link_planted_at_its_temporary_name(tmp_path):
 # ---- metrics read by the notebooks --------------------------------------------------------------
 def test_read_runs_names_the_file_of_a_missing_column(tmp_path):
     rows = [{k: v for k, v in row.items() if k != "real_steps"} for row in _metrics_rows(2)]
-    write_metrics(tmp_path / "metrics.csv", rows)
+    write_csv(tmp_path / "metrics.csv", rows)
     with pytest.raises(BadRunFolder, match=rf"{tmp_path}/metrics.csv has no column\(s\) "
                                            r"real_steps"):
         read_runs({"key": [tmp_path]})
 
 
 def test_read_metrics_refuses_a_row_whose_fields_shifted(tmp_path):
-    write_metrics(tmp_path / "metrics.csv", _metrics_rows(2))
+    write_csv(tmp_path / "metrics.csv", _metrics_rows(2))
     lines = (tmp_path / "metrics.csv").read_text().splitlines()
     lines[1] = lines[1].replace(",600,", ",", 1)  # a value lost: the columns after it shift
     (tmp_path / "metrics.csv").write_text("\n".join(lines) + "\n")
@@ -154,7 +155,7 @@ def test_a_transfer_run_is_reused_for_its_source_run_and_not_for_another(tmp_pat
     record = check_config(cfg)
     assert record["transfer_source"]["folder"] == str(first / "src")
     (target / "config.json").write_text(json.dumps(record))
-    write_metrics(target / "metrics.csv", _metrics_rows(cfg.budget.outer))
+    write_csv(target / "metrics.csv", _metrics_rows(cfg.budget.outer))
     (target / "DONE").write_text("done\n")
     assert run(cfg, out_dir=target, progress=False) == target
 
@@ -172,7 +173,8 @@ def _committed_runs() -> list[tuple[Path, dict]]:
     out = []
     for done in sorted(REPO.glob("results/**/DONE")):
         config = done.parent / "config.json"
-        stored = json.loads(config.read_text()).get("config", {}) if config.is_file() else {}
+        raw = json.loads(config.read_text()) if config.is_file() else {}
+        stored = read_config(done.parent)["config"] if "budget" in raw.get("config", {}) else {}
         if "budget" in stored:
             out.append((done.parent, stored))
     return out

@@ -229,7 +229,7 @@ def test_bad_input_raises_before_any_work():
     with pytest.raises(ValueError, match="NaN"):
         simulate(models, policy, SWIMMER, torch.full((2, SWIMMER.obs_dim), float("nan")), 5)
     with pytest.raises(ValueError, match="exploration"):
-        simulate(models, policy, SWIMMER, starts, 5, exploration="paper")
+        simulate(models, policy, SWIMMER, starts, 5, exploration="random_std")
     with pytest.raises(ValueError, match="models map"):
         simulate(constant_models([1.0], 3, 2), policy, SWIMMER, starts, 5)
 
@@ -305,7 +305,7 @@ def test_policy_paths_real_episode_is_the_envs_own_and_each_model_predicts_its_o
     """Known answers: the real path and return equal stepping the environment by hand with the
     clipped policy mean; model i (s' = s + increments[i]) predicts start + t * increments[i]."""
     from rombrl_lite.envs import make_env
-    from rombrl_lite.paths import policy_paths
+    from rombrl_lite.policy_paths import policy_paths
 
     task, horizon = get_task("diff_drive_switched"), 7
     policy = policy_for(task, seed=3)

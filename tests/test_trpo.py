@@ -139,13 +139,14 @@ def test_linear_baseline_fits_linear_data_exactly():
 def test_reward_to_go_and_gae_known_answers():
     rewards = torch.tensor([[1.0, 2.0, 3.0], [4.0, 5.0, 9.0]])
     mask = torch.tensor([[True, True, True], [True, True, False]])
-    assert torch.equal(reward_to_go(rewards, mask), torch.tensor([[6.0, 5.0, 3.0], [9.0, 5.0, 0]]))
+    assert torch.equal(reward_to_go(rewards, mask, 1.0),
+                       torch.tensor([[6.0, 5.0, 3.0], [9.0, 5.0, 0]]))
     assert torch.allclose(reward_to_go(rewards, mask, 0.5), torch.tensor([[2.75, 3.5, 3.0],
                                                                           [6.5, 5.0, 0.0]]))
     values = torch.tensor([[0.5, -1.0, 2.0], [3.0, 1.0, 7.0]])
     # γ = λ = 1: the advantage is reward-to-go minus baseline
     assert torch.allclose(gae(rewards, values, mask, 1.0, 1.0),
-                          (reward_to_go(rewards, mask) - values) * mask)
+                          (reward_to_go(rewards, mask, 1.0) - values) * mask)
     # λ = 0: the one-step TD error r_t + γ V_{t+1} − V_t, with V = 0 after the end
     td = torch.tensor([[1.0 - 1.0 - 0.5, 2.0 + 2.0 + 1.0, 3.0 - 2.0], [4 + 1.0 - 3, 5 - 1.0, 0]])
     assert torch.allclose(gae(rewards, values, mask, 1.0, 0.0), td)

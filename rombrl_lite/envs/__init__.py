@@ -20,12 +20,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from rombrl_lite.envs.tasks import DIFF_DRIVE_GOALS, TASKS, TaskSpec, get_task
+from rombrl_lite.envs.tasks import DIFF_DRIVE_GOALS, TASKS, EnvOptions, TaskSpec, get_task
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
-__all__ = ["GYMNASIUM_IDS", "TASKS", "TaskSpec", "get_task", "make_env"]
+__all__ = ["GYMNASIUM_IDS", "TASKS", "EnvOptions", "TaskSpec", "get_task", "make_env"]
 
 _V5 = ("Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Ant-v5")
 

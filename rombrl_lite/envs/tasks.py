@@ -37,6 +37,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import partial
 from types import MappingProxyType
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -430,6 +431,19 @@ def _check_goal(goal: tuple[float, float]) -> tuple[float, float]:
     if len(g) != 2 or not all(math.isfinite(x) for x in g):
         raise ValueError(f"goal must be a finite pair (x, y), got {goal!r}")
     return g  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class EnvOptions:
+    """Options of the task itself (:func:`get_task` / ``make_env``), the ``env`` node of a run's
+    settings."""
+
+    terminal_penalty: bool = False
+    """Goal switching only: add the paper's terminal penalty −5000·‖p_T − goal‖² at step T. The
+    original code never applies it; default off."""
+
+    def task_kwargs(self) -> dict[str, Any]:
+        return {"terminal_penalty": True} if self.terminal_penalty else {}
 
 
 def check_horizon(horizon: int | None, default: int) -> int:
