@@ -6,9 +6,13 @@ for choices: ``check_choice`` names the bad value, the choices and the closest o
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
+import types
+import typing
 from collections.abc import Iterable
+from typing import Any
 
 
 def is_int(value) -> bool:
@@ -55,3 +59,56 @@ def as_float(value) -> float:
         return float(value)
     except (TypeError, ValueError):
         return float("nan")
+
+
+# ---- a value against a declared type (the run options, rombrl_lite.config) ----------------------
+def is_node_type(tp) -> bool:
+    """True when a declared type is (or admits) a dataclass: a nested node of a settings tree."""
+    args = typing.get_args(tp) if is_union_type(tp) else (tp,)
+    return any(dataclasses.is_dataclass(a) for a in args)
+
+
+def is_union_type(tp) -> bool:
+    """True for ``X | Y`` and ``Optional[X]``."""
+    return typing.get_origin(tp) in (typing.Union, types.UnionType)
+
+
+def coerce(name: str, value: Any, annotation: Any) -> Any:
+    """``value`` checked (and, for CLI strings, converted) against a field's declared type.
+
+    One rule for every option: bool accepts only True/False (or the strings "true"/"false");
+    int accepts ints (not bools); float accepts ints and floats (not bools); str accepts
+    strings; tuple[int, ...] accepts a list or tuple of ints; ``X | None`` accepts None (or the
+    string "none"). Raises a ValueError naming the option and the expected type.
+    """
+    if is_union_type(annotation):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            return None
+        if len(args) == 1:
+            return coerce(name, value, args[0])
+        raise TypeError(f"option {name!r}: unsupported type {annotation}")  # not in the tree
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        raise ValueError(f"option {name!r} must be true or false, got {value!r}")
+    if annotation is int:
+        if is_int(value):
+            return value
+        raise ValueError(f"option {name!r} must be an int, got {value!r}")
+    if annotation is float:
+        if is_number(value):
+            return float(value)
+        raise ValueError(f"option {name!r} must be a number, got {value!r}")
+    if annotation is str:
+        if isinstance(value, str):
+            return value
+        raise ValueError(f"option {name!r} must be a string, got {value!r}")
+    if typing.get_origin(annotation) is tuple:
+        if isinstance(value, (list, tuple)) and value and all(is_int(v) for v in value):
+            return tuple(value)
+        raise ValueError(f"option {name!r} must be a list of ints, e.g. [256, 256], got "
+                         f"{value!r}")
+    raise TypeError(f"option {name!r}: unsupported type {annotation}")

@@ -20,27 +20,13 @@ user's options. An option is a field's dotted path from the root of the tree
 tree has that name, the name alone (``sghmc_lr``); its value is checked against the field's
 declared type (:func:`coerce`) before any work starts.
 
-The ``paper`` profile is the appendix table of the paper (docs/method.md §7) exactly; T is the
-task's own (:class:`~rombrl_lite.envs.TaskSpec`):
-
-==================== ==== ========== ======= ===== ======= =====
-task                 T    scale      Rollout Outer Samples Inner
-==================== ==== ========== ======= ===== ======= =====
-Swimmer              200  5          2000    20    5000    100
-Hopper               100  5          2000    40    15000   100
-Half Cheetah         100  5          2000    40    10000   100
-Ant                  100  25         4000    100   10000   100
-Goal switching       200  1          400     15    4000    50
-Backward Snake       200  5          2000    20    10000   100
-Backward Ant         100  5          2000    30    10000   100
-Long-horizon Hopper  500  5 (10, 20) 2000    40    15000   100
-==================== ==== ========== ======= ===== ======= =====
-
-"Rollout" is :attr:`Budget.transitions` (real TRAINING transitions per outer iteration; the held-out
-transitions of the original code come on top: :attr:`Budget.holdout`), "Samples" is
-:attr:`Budget.sim_steps` (simulated steps per TRPO iteration), "Outer"/"Inner" iterations. The
-same table holds for every model-based method; the "5x more samples" ablation multiplies Samples
-by 5 (``samples_multiplier=5``).
+The ``paper`` profile is the appendix table of the paper (docs/method.md §7.1) exactly: the rows
+of :data:`TASK_ROWS` (T is the task's own, :class:`~rombrl_lite.envs.TaskSpec`). Its "Rollout" is
+:attr:`Budget.transitions` (real TRAINING transitions per outer iteration; the original code's
+held-out transitions come on top: :attr:`Budget.holdout`), its "Samples" :attr:`Budget.sim_steps`
+(simulated steps per TRPO iteration), "Outer"/"Inner" iterations. The same table holds for every
+model-based method; the "5x more samples" ablation multiplies Samples by 5
+(``samples_multiplier=5``).
 """
 
 from __future__ import annotations
@@ -48,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
-import types
 import typing
 from collections import defaultdict
 from dataclasses import asdict, dataclass, field
@@ -58,7 +43,7 @@ from typing import Any
 from .algorithms import ModelBasedSettings
 from .baselines import ModelFreeSettings, PPOConfig
 from .bnn import BNNConfig, ModelConfig
-from .checks import check_choice, check_int, is_int, is_number
+from .checks import check_choice, check_int, coerce, is_node_type
 from .ensemble import EnsembleConfig
 from .envs import EnvOptions, get_task
 from .policies import PolicyConfig
@@ -406,15 +391,6 @@ _READ_ONLY_IF: dict[str, typing.Callable[[str, Any], str | None]] = {
 }
 
 
-def _is_node(tp) -> bool:
-    args = typing.get_args(tp) if _is_union(tp) else (tp,)
-    return any(dataclasses.is_dataclass(a) for a in args)
-
-
-def _is_union(tp) -> bool:
-    return typing.get_origin(tp) in (typing.Union, types.UnionType)
-
-
 def option_fields(method: str) -> dict[str, tuple[str, str, Any]]:
     """Every option ``method`` reads: dotted path -> (node path, field name, declared type).
     Not options: the nested nodes, the fields the method decides (``derived`` metadata), the
@@ -426,7 +402,7 @@ def option_fields(method: str) -> dict[str, tuple[str, str, Any]]:
             continue
         hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
-            if (f.metadata.get("derived") or _is_node(hints[f.name])
+            if (f.metadata.get("derived") or is_node_type(hints[f.name])
                     or f.metadata.get("policy", spec.policy) != spec.policy):
                 continue
             out[f"{node}.{f.name}" if node else f.name] = (node, f.name, hints[f.name])
@@ -459,47 +435,6 @@ def _route(key: str, fields: dict[str, tuple[str, str, Any]], method: str) -> st
     maybe = f" Did you mean {hint[0]!r}?" if hint else ""
     raise ValueError(f"unknown option {key!r} for method {method!r}: known options are "
                      f"{', '.join(known)}.{maybe}")
-
-
-def coerce(name: str, value: Any, annotation: Any) -> Any:
-    """``value`` checked (and, for CLI strings, converted) against a field's declared type.
-
-    One rule for every option: bool accepts only True/False (or the strings "true"/"false");
-    int accepts ints (not bools); float accepts ints and floats (not bools); str accepts
-    strings; tuple[int, ...] accepts a list or tuple of ints; ``X | None`` accepts None (or the
-    string "none"). Raises a ValueError naming the option and the expected type.
-    """
-    if _is_union(annotation):
-        args = [a for a in typing.get_args(annotation) if a is not type(None)]
-        if value is None or (isinstance(value, str) and value.lower() == "none"):
-            return None
-        if len(args) == 1:
-            return coerce(name, value, args[0])
-        raise TypeError(f"option {name!r}: unsupported type {annotation}")  # not in the tree
-    if annotation is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.lower() in ("true", "false"):
-            return value.lower() == "true"
-        raise ValueError(f"option {name!r} must be true or false, got {value!r}")
-    if annotation is int:
-        if is_int(value):
-            return value
-        raise ValueError(f"option {name!r} must be an int, got {value!r}")
-    if annotation is float:
-        if is_number(value):
-            return float(value)
-        raise ValueError(f"option {name!r} must be a number, got {value!r}")
-    if annotation is str:
-        if isinstance(value, str):
-            return value
-        raise ValueError(f"option {name!r} must be a string, got {value!r}")
-    if typing.get_origin(annotation) is tuple:
-        if isinstance(value, (list, tuple)) and value and all(is_int(v) for v in value):
-            return tuple(value)
-        raise ValueError(f"option {name!r} must be a list of ints, e.g. [256, 256], got "
-                         f"{value!r}")
-    raise TypeError(f"option {name!r}: unsupported type {annotation}")
 
 
 def resolve(cfg: ExperimentConfig) -> Settings:
@@ -541,6 +476,6 @@ def resolved_dict(cfg: ExperimentConfig, settings: Settings | None = None) -> di
 __all__ = [
     "BNNConfig", "Budget", "EnsembleConfig", "EnvOptions", "ExperimentConfig", "METHODS",
     "METHOD_SPECS", "MODEL_FREE", "ModelBasedSettings", "ModelConfig", "ModelFreeSettings",
-    "PAPER_TASKS", "PPOConfig", "PolicyConfig", "TASK_ROWS", "coerce", "option_names",
+    "PAPER_TASKS", "PPOConfig", "PolicyConfig", "TASK_ROWS", "option_names",
     "resolve", "resolved_dict",
 ]

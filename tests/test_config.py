@@ -5,13 +5,13 @@ import typing
 
 import pytest
 
+from rombrl_lite.checks import coerce
 from rombrl_lite.config import (
     METHODS,
     MODEL_FREE,
     PAPER_TASKS,
     Budget,
     ExperimentConfig,
-    coerce,
     option_names,
     resolve,
     resolved_dict,
