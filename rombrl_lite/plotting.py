@@ -37,12 +37,12 @@ def save_figure(fig, name: str, out_dir: str | Path, formats=("png", "pdf"), dpi
     return paths
 
 
-def mean_std_curve(ax, x, runs, label: str, color=None, alpha: float = 0.2, ddof: int = 0,
+def mean_std_curve(ax, x, runs, label: str, color=None, alpha: float = 0.2, ddof: int = 1,
                    **line):
     """Plot the mean of ``runs`` (seeds x points) against ``x`` with a ±1 std band (``alpha``
-    0: no band); ``ddof``: the std's delta degrees of freedom (1: the sample std over seeds, the
-    notebooks' convention, and no band for a single seed); ``line``: more matplotlib line
-    properties (ls, lw, marker, ...)."""
+    0: no band); ``ddof``: the std's delta degrees of freedom (1, the package's one convention:
+    the sample std over seeds, as :func:`rombrl_lite.analysis.seed_std`, and no band for a
+    single seed); ``line``: more matplotlib line properties (ls, lw, marker, ...)."""
     runs = np.asarray(runs, dtype=float)
     if runs.ndim == 1:
         runs = runs[None]

@@ -38,9 +38,10 @@ def test_seeds_are_averaged_and_the_authors_curve_is_overlaid(tmp_path):
                 line.get_label())
     assert list(ours.get_xdata()) == [2000, 4000, 6000]
     assert np.allclose(ours.get_ydata(), [15, 25, 35])
-    assert len(ax.collections) == 1  # the ±1 std band
+    assert len(ax.collections) == 1  # the ±1 std band, the sample std over seeds (ddof = 1)
     band = ax.collections[0].get_paths()[0].vertices
-    assert np.isclose(band[:, 1].max(), 40) and np.isclose(band[:, 1].min(), 10)
+    half = np.std([10, 20], ddof=1)  # 7.07: each point's two seeds differ by 10
+    assert np.isclose(band[:, 1].max(), 35 + half) and np.isclose(band[:, 1].min(), 15 - half)
     authors = next(line for line in ax.get_lines() if line.get_label().startswith("authors'"))
     expected = reference_points("forward", "hopper")["bnn_lstm"]
     assert list(authors.get_xdata()) == [x for x, _ in expected]
