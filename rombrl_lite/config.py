@@ -18,7 +18,7 @@ the task's row of :data:`TASK_ROWS`, the profile's changes (:data:`PROFILE_CHANG
 user's options. An option is a field's dotted path from the root of the tree
 (``dynamics.sghmc_lr``, ``policy.init_std``, ``sim_refill``) or, where one field of the method's
 tree has that name, the name alone (``sghmc_lr``); its value is checked against the field's
-declared type (:func:`coerce`) before any work starts.
+declared type (:func:`~rombrl_lite.checks.coerce`) before any work starts.
 
 The ``paper`` profile is the appendix table of the paper (docs/method.md §7.1) exactly: the rows
 of :data:`TASK_ROWS` (T is the task's own, :class:`~rombrl_lite.envs.TaskSpec`). Its "Rollout" is
