@@ -153,7 +153,6 @@ class ModelBasedSettings:
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
 
 
-
 # ---------------------------------------------------------------------------------------------
 # what every method's outer loop shares (the model-free baselines too)
 # ---------------------------------------------------------------------------------------------
