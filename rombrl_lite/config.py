@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import json
 import typing
 from collections import defaultdict
@@ -391,11 +392,13 @@ _READ_ONLY_IF: dict[str, typing.Callable[[str, Any], str | None]] = {
 }
 
 
+@functools.cache
 def option_fields(method: str) -> dict[str, tuple[str, str, Any]]:
     """Every option ``method`` reads: dotted path -> (node path, field name, declared type).
     Not options: the nested nodes, the fields the method decides (``derived`` metadata), the
     policy fields of the other policy kind (``policy`` metadata) and the nodes of
-    :data:`NOT_READ_BY`."""
+    :data:`NOT_READ_BY`. Computed once per method (the classes do not change); do not modify
+    the returned dict."""
     spec, out = METHOD_SPECS[method], {}
     for node, cls in tree_nodes(method).items():
         if node in NOT_READ_BY.get(method, ()):
@@ -442,22 +445,22 @@ def resolve(cfg: ExperimentConfig) -> Settings:
     or misplaced option before any work starts."""
     cfg.validate()
     spec, fields = cfg.spec, option_fields(cfg.method)
+    names = set(option_names(cfg.method))
     values: dict[str, dict[str, Any]] = defaultdict(dict)
     for key, value in _defaults(cfg).items():
-        if key in option_names(cfg.method):  # a default this tree has no field for is dropped
+        if key in names:  # a default this tree has no field for is dropped
             node, name, tp = fields[_route(key, fields, cfg.method)]
             values[node][name] = coerce(key, value, tp)
-    for key, value in cfg.options.items():
-        node, name, tp = fields[_route(key, fields, cfg.method)]
-        values[node][name] = coerce(key, value, tp)
+    routed = {key: fields[_route(key, fields, cfg.method)] for key in cfg.options}
+    for key, (node, name, tp) in routed.items():
+        values[node][name] = coerce(key, cfg.options[key], tp)
     nodes = tree_nodes(cfg.method)
     built = {"policy": PolicyConfig(**values["policy"], kind=spec.policy)}
     built |= {path: cls(**values[path]) for path, cls in nodes.items()
               if path not in ("", "policy")}
     derived = {"online": spec.online} if spec.dynamics is not None else {}
     settings = nodes[""](**values[""], **built, **derived)
-    for key in cfg.options:
-        leaf = fields[_route(key, fields, cfg.method)][1]
+    for key, (_, leaf, _) in routed.items():
         why = _READ_ONLY_IF[leaf](cfg.task, settings) if leaf in _READ_ONLY_IF else None
         if why is not None:
             raise ValueError(f"option {key!r} does not apply to method {cfg.method!r} on task "

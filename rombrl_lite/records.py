@@ -12,14 +12,14 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from .algorithms import ModelBasedSettings
-from .baselines import ModelFreeSettings, PPOConfig
-from .bnn import BNNConfig, ModelConfig
-from .config import BEFORE_ORIGINAL_RULES, NOT_READ_BY, Budget, ExperimentConfig
-from .ensemble import EnsembleConfig
-from .envs import EnvOptions
-from .policies import PolicyConfig
-from .trpo import TRPOConfig
+from .config import (
+    BEFORE_ORIGINAL_RULES,
+    METHODS,
+    NOT_READ_BY,
+    Budget,
+    ExperimentConfig,
+    tree_nodes,
+)
 
 
 def _declared_default(cls: type, name: str) -> Any:
@@ -35,14 +35,23 @@ def _declared_default(cls: type, name: str) -> Any:
 
 
 _NO_DEFAULT = object()
-#: The classes a dotted path of a run record can name.
-_RECORD_NODES: dict[str, tuple[type, ...]] = {
-    "resolved.settings": (ModelBasedSettings, ModelFreeSettings),
-    "resolved.settings.dynamics": (BNNConfig, EnsembleConfig, ModelConfig),
-    "resolved.settings.policy": (PolicyConfig,), "resolved.settings.trpo": (TRPOConfig,),
-    "resolved.settings.ppo": (PPOConfig,), "resolved.settings.env": (EnvOptions,),
-    "resolved.budget": (Budget,), "config.budget": (Budget,), "config": (ExperimentConfig,),
-}
+
+
+def _record_nodes() -> dict[str, list[type]]:
+    """The classes a dotted path of a run record can name: every method's settings nodes
+    (:func:`~rombrl_lite.config.tree_nodes`) under ``resolved.settings``, the budget and the
+    run config."""
+    out: dict[str, list[type]] = {"resolved.budget": [Budget], "config.budget": [Budget],
+                                  "config": [ExperimentConfig]}
+    for method in METHODS:
+        for node, cls in tree_nodes(method).items():
+            classes = out.setdefault("resolved.settings" + (f".{node}" if node else ""), [])
+            if cls not in classes:
+                classes.append(cls)
+    return out
+
+
+_RECORD_NODES = _record_nodes()
 
 
 def declared_default(path: str) -> Any:
