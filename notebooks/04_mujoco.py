@@ -455,6 +455,85 @@ if require_fidelity:
 # not by itself a failure of the method.
 
 # %% [markdown]
+# ### Why the short variants fall short: the models' return beside the robot's
+# **In the paper:** nowhere (the authors report no variant below their own curves). For each
+# variant below 0.8, two logged columns at the same reference point tell apart two places where
+# the return can be lost (a reading of what every run logs, fixed here before this cell was
+# written, not a new experiment):
+#
+# * **the search falls short**: the policy's return *on the models* (`best_model_return`, the
+#   policy search's own score) is below 0.8 of the authors as well, so the search does not find
+#   a good policy even where it plans;
+# * **the models over-promise**: the models' return reaches 0.8 of the authors but the robot's
+#   does not, so the return is lost between the models and the real task;
+#
+# and, for either, whether the search **leaves the data** (more than 5 % of simulated states
+# beyond twice the data's range, `sim_out_of_range`). docs/results.md §11 measures the causes
+# further on Ant (evaluation episode lengths and how they ended) and tries to remove them.
+
+# %%
+def model_side(task: str, method: str) -> dict:
+    """Models' return, out-of-range fraction and one-step explained variance at the reference
+    point, with section 2's ratio: the quantities of the rule above."""
+    r, at = reference[task, method], REFERENCE_X.get(task, 20_000)
+    model, sim_out, ev1 = (analysis.value_at(runs[task, method], at, y=y)[0]
+                           for y in ("best_model_return", "sim_out_of_range", "ev1_mean"))
+    ratio, model_ratio = r["ours"] / r["authors"], model / r["authors"]
+    why = ("no reference point" if not np.isfinite(ratio) else "reproduced" if ratio >= 0.8 else
+           "the search falls short" if model_ratio < 0.8 else "the models over-promise")
+    return dict(task=task, method=method, ratio=round(ratio, 2),
+                model_ratio=round(model_ratio, 3), sim_out_of_range=round(sim_out, 3),
+                ev1_mean=round(ev1, 2), why=why + ("; leaves the data" if sim_out > 0.05 else ""))
+
+
+mechanism = [model_side(t, m) for t in tasks for m in MB]
+write_csv(Path(out_dir) / "04_mechanism.csv", mechanism)
+fig, ax = plt.subplots(figsize=(6.4, 4.6))
+for r in mechanism:
+    ax.scatter(r["model_ratio"], r["ratio"], s=40 + 800 * r["sim_out_of_range"],
+               color=method_style(r["method"])["color"], marker={"swimmer": "o", "hopper": "s", "half_cheetah": "^", "ant": "D"}.get(
+                   r["task"], "o"), alpha=0.8)
+    ax.annotate(f"{r['task']}", (r["model_ratio"], r["ratio"]), fontsize=6,
+                xytext=(4, 3), textcoords="offset points")
+top = max(1.4, np.nanmax([[r["model_ratio"], r["ratio"]] for r in mechanism] + [[0, 0]]) + 0.1)
+ax.plot([0, top], [0, top], color="0.6", lw=0.8, ls=":", label="models' return = robot's")
+ax.axhline(0.8, color="0.3", lw=0.8, ls="--", label="0.8 of the authors (the rule)")
+ax.axvline(0.8, color="0.3", lw=0.8, ls="--")
+for method in MB:
+    ax.scatter([], [], color=method_style(method)["color"], label=method_label(method))
+ax.set(xlim=(0, top), ylim=(0, top), xlabel="models' return / authors' (policy search score)",
+       ylabel="real return / authors' (section 2's ratio)",
+       title=f"Where the return is lost: profile {profile}, mean of seeds {seeds}")
+ax.legend(fontsize=7, loc="upper left")
+ax.grid(alpha=0.3)
+fig.tight_layout()
+save_figure(fig, "04_mechanism", out_dir)
+plt.show()
+display(table(["task", "variant", "ratio", "models' return / authors'", "simulated out of range",
+               "explained variance", "reading by the rule"],
+              [[r["task"], label(r["method"]), r["ratio"], r["model_ratio"],
+                f"{r['sim_out_of_range']:.1%}", r["ev1_mean"], r["why"]] for r in mechanism]))
+for why in ("the search falls short", "the models over-promise"):
+    names = [f"{r['task']}/{label(r['method'])}" for r in mechanism if r["why"].startswith(why)]
+    print(f"{why}: {len(names)} ({', '.join(names) or 'none'})")
+print("leaves the data:", ", ".join(f"{r['task']}/{label(r['method'])}" for r in mechanism
+                                    if "leaves" in r["why"]) or "none")
+
+# %% [markdown]
+# **Reading.** Each marker is one variant (colour: variant; shape: task; size: the fraction of
+# simulated states outside the data). Above the dashed horizontal line a variant reproduces;
+# right of the vertical one, its policy search found on the models what the authors got on the
+# robot. The printed lines sort the short variants by the rule. With the committed seeds the
+# short variants split about evenly. In the lower right (the models over-promise) lie BNN+LSTM
+# and BNN+MLP on Ant, where the return is lost to the real robot's termination, which the models
+# do not predict well enough (docs/results.md §11: the evaluation episodes end by the done rule
+# after 30-90 of their 100 steps while the models promise about twice the real return), and
+# BNN+MLP on Swimmer, whose search leaves the data. In the lower left (the search falls short)
+# lie ME-TRPO on every task but Half Cheetah and BNN+LSTM on Swimmer and Hopper: their policies
+# are poor on their own models too, so better models alone would not lift them; a longer
+# search was tried on Ant only (§11.9, a tie). None of the single changes §11 measured on Ant
+# moved its markers above the line within twice quick's cost.
+# %% [markdown]
 # ## 3. Does the posterior know what it does not know?
 # **In the paper:** its first question (docs/method.md §1, Q1): SGHMC samples of a BNN carry
 # model uncertainty better than an ensemble, whose members agree far from the data. The paper
