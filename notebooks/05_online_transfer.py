@@ -28,8 +28,8 @@
 
 # %% tags=["parameters"]
 profile: str = "quick"
-seeds: list[int] | None = None  # None: by profile (smoke [0], quick and paper [0, 1, 2])
-transfers: list[str] | None = None  # None: smoke goal_switching; quick and paper all three
+seeds: list[int] | None = None  # None: by profile (smoke [0], quick [0, 1, 2], paper [0-4])
+transfers: list[str] | None = None  # None: smoke and paper goal_switching; quick all three
 methods: list[str] | None = None  # None: bnn_lstm, bnn_mlp, me_trpo (each offline and online)
 out_dir: str | None = None  # None: ../figures (smoke: _build/smoke/figures, git-ignored)
 results_dir: str | None = None  # None: ../results (smoke: _build/smoke/results, git-ignored)
@@ -43,15 +43,17 @@ from rombrl_lite.profiles import by_profile, check_profile, check_seeds
 check_profile(profile)
 out_dir, results_dir = notebook_dirs(profile, out_dir, results_dir)
 if seeds is None:
-    seeds = by_profile(profile, smoke=[0], quick=[0, 1, 2], paper=[0, 1, 2])
+    seeds = by_profile(profile, smoke=[0], quick=[0, 1, 2], paper=[0, 1, 2, 3, 4])
 seeds = check_seeds(seeds)
 #: name -> (source task, target task): the same robot, a new reward
 TRANSFERS = {"goal_switching": ("diff_drive", "diff_drive_switched"),
              "backward_snake": ("snake", "backward_snake"),
              "backward_ant": ("ant", "backward_ant")}
 if transfers is None:
+    # paper: goal switching only by default (its 2x100 networks make it the affordable one at
+    # the paper's scale); the backward tasks' paper sources are days of CPU: ask for them
     transfers = by_profile(profile, smoke=["goal_switching"],
-                           quick=list(TRANSFERS), paper=list(TRANSFERS))
+                           quick=list(TRANSFERS), paper=["goal_switching"])
 transfers = list(transfers)
 #: the paper's transfer figure: three dynamics/policy pairs, each with both posterior updates
 METHODS = ("bnn_lstm", "bnn_mlp", "me_trpo")
@@ -239,7 +241,7 @@ print(f"the online update: new-region MSE x{after / before:.3g} (from {before:.3
 # |---|---|---|---|
 # | smoke (CI) | goal switching | [0] | 12 (2 iterations each) |
 # | quick | + Backward Snake, Backward Ant | [0, 1, 2] | 108 |
-# | paper | the same three | [0, 1, 2] | 108 (days: use `backend="ray"`) |
+# | paper | goal switching (the backward tasks when asked: days, use `backend="ray"`) | [0, 1, 2, 3, 4] | 60 |
 #
 # Finished runs (`DONE`) are re-used, so re-running the notebook only plots; the measured
 # runtimes are in `environment.md`.
@@ -307,17 +309,32 @@ print(f"mean wall s per run: {np.mean(wall):.0f} (one thread); sum {sum(wall) / 
 # difference of the final means exceeds twice its standard error over the seeds; otherwise it is
 # a tie within seed noise. A verdict, not an assertion: our budgets (`quick`: 8 iterations) and
 # envs differ from theirs. The full table goes to `05_adaptation.csv`.
+#
+# The paper's claim itself is about *speed*, so it gets its own rule (fixed before the
+# paper-profile runs): per seed, the number of iterations each update needs to reach the
+# authors' online level (a seed that never reaches it counts as the whole budget, a lower bound
+# on its true number, so censoring can only hide an advantage, never create one). **The claim
+# holds** for a (transfer, method) pair when online needs fewer iterations than offline by more
+# than two standard errors of the difference over the seeds.
 
 # %%
-adaptation, verdicts = [], {}
+def iterations_to(y: np.ndarray, level: float) -> np.ndarray:
+    """Per seed (a row of ``y``, seeds x iterations): the first iteration, counted from 0, whose
+    return reaches ``level``; a seed that never does counts as the budget, ``y.shape[1]``."""
+    hit = y >= level
+    return np.where(hit.any(axis=1), hit.argmax(axis=1), y.shape[1]).astype(float)
+
+
+adaptation, verdicts, claims = [], {}, {}
 for name in transfers:
     for method in methods:
         theirs = AUTHORS[name].get(f"online_{method}")
         row = {"transfer": name, "method": method,
                "authors_online_level": theirs[-1][1] if theirs else math.nan}
-        finals = []
+        finals, needed = [], []
         for update in UPDATES:
             x, y = analysis.curve(runs[name, method, update])
+            needed.append(iterations_to(y, row["authors_online_level"]))
             hit = np.flatnonzero(y.mean(0) >= row["authors_online_level"])
             row |= {f"{update}_first_iteration": int(hit[0]) if hit.size else "never",
                     f"{update}_final": round(float(y.mean(0)[-1]), 1),
@@ -325,8 +342,15 @@ for name in transfers:
                         [r["eval_return_mean"] for r in source_last[name, method, update]])), 1)}
             finals.append(y[:, -1])
         diff, se, verdicts[name, method] = analysis.compare(*finals)
+        saved, saved_se, faster = analysis.compare(needed[1], needed[0])  # offline − online
+        claims[name, method] = faster == "ahead"
         adaptation.append(row | {"at": float(x[-1]), "online_minus_offline": round(diff, 1),
-                                 "se": round(se, 1), "verdict": verdicts[name, method]})
+                                 "se": round(se, 1), "verdict": verdicts[name, method],
+                                 "offline_iterations": round(float(needed[0].mean()), 1),
+                                 "online_iterations": round(float(needed[1].mean()), 1),
+                                 "iterations_saved": round(saved, 1),
+                                 "iterations_saved_se": round(saved_se, 1),
+                                 "claim_holds": claims[name, method]})
 write_csv(Path(out_dir) / "05_adaptation.csv", adaptation)
 for name in transfers:
     mine = [r for r in adaptation if r["transfer"] == name]
@@ -337,10 +361,19 @@ for name in transfers:
     print(f"{'':>{len(name)}}  online − offline at {mine[0]['at']:,.0f}: " + ", ".join(
         f"{plotting.BASE_LABEL[r['method']]} {r['online_minus_offline']:+.1f} ± {r['se']:.1f} "
         f"({r['verdict']})" for r in mine))
+    budget = len(runs[name, methods[0], "online"][0])
+    print(f"{'':>{len(name)}}  iterations to the authors' online level per seed (never = "
+          f"{budget}), offline / online: " + ", ".join(
+              f"{plotting.BASE_LABEL[r['method']]} {r['offline_iterations']:g} / "
+              f"{r['online_iterations']:g} (saved {r['iterations_saved']:+.1f} ± "
+              f"{r['iterations_saved_se']:.1f})" for r in mine))
 for verdict in ("ahead", "tie", "behind"):
     pairs = [f"{n}/{m}" for (n, m), v in verdicts.items() if v == verdict]
     print(f"online {verdict} (last iteration, 2 standard errors): {len(pairs)} of "
           f"{len(verdicts)} (transfer, method) pairs")
+held = [f"{n}/{m}" for (n, m), c in claims.items() if c]
+print(f"the claim (online reaches the authors' online level in fewer iterations, beyond 2 "
+      f"standard errors) holds for {len(held)} of {len(claims)} pairs ({', '.join(held) or 'none'})")
 
 # %%
 def difference_strip(fig, spec) -> None:
@@ -406,7 +439,8 @@ for name in transfers:
 # small panels in the corner put the last iteration's difference on one axis per transfer: a
 # dot whose ± 2 SE bar crosses the black zero line is a tie, and the lines printed above the
 # figure give each difference, the iteration (counted from 0) at which each update first
-# reaches the authors' online level, and the count of ties. With three seeds and 8 iterations
+# reaches the authors' online level, and the count of ties; the last line applies the claim's
+# own rule, per seed, to the iterations each update needs. With three seeds and 8 iterations
 # at `quick`, a tie is no evidence either way. The axes stop at our budget: the authors' later
 # points are printed under the figure instead. On the backward tasks most of their online
 # advantage lies there, beyond our 16 000 transitions; on goal switching it lies within our
