@@ -25,9 +25,13 @@ import torch
 
 from .sghmc import NOISE_FLOOR, SGHMC, counter_pairs, pair_polar, tensor_keys
 
-FUSE_MIN = 1 << 18
-"""Groups of at least this many elements take the compiled step (a paper network's 1.1M; the
-smaller networks of the smoke and quick profiles would spend longer compiling than stepping)."""
+FUSE_MIN = 1 << 13
+"""Groups of at least this many elements take the compiled step: a paper network's 1.1M, and the
+paper's 2x100 goal-switching network (11.6k), whose readable counter noise costs more than its
+whole compiled step (measured on one thread of an AVX2-only EPYC, beside two runs: 1000 steps of
+its fit 13.0 s readable, 5.5 s compiled; the compile, once per shape and machine, ~200 s, then
+~15 s a process from torch's disk cache, against ~60 s saved per fit of 10 000 steps). Smaller
+groups (tests, toy models) stay readable."""
 
 
 def _noise(n: int, key: torch.Tensor) -> torch.Tensor:
