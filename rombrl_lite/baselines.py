@@ -74,9 +74,6 @@ class ModelFreeSettings:
     env: EnvOptions = field(default_factory=EnvOptions)
 
 
-
-
-
 def trpo_on_real_env(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
                      min_steps: int, cfg: TRPOConfig, seed: int,
                      baseline: LinearFeatureBaseline | None = None) -> tuple[Trajectories, dict]:
