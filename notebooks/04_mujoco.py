@@ -480,6 +480,7 @@ def model_side(task: str, method: str) -> dict:
                            for y in ("best_model_return", "sim_out_of_range", "ev1_mean"))
     ratio, model_ratio = r["ours"] / r["authors"], model / r["authors"]
     why = ("no reference point" if not np.isfinite(ratio) else "reproduced" if ratio >= 0.8 else
+           "no model score" if not np.isfinite(model_ratio) else
            "the search falls short" if model_ratio < 0.8 else "the models over-promise")
     return dict(task=task, method=method, ratio=round(ratio, 2),
                 model_ratio=round(model_ratio, 3), sim_out_of_range=round(sim_out, 3),
@@ -526,9 +527,10 @@ print("leaves the data:", ", ".join(f"{r['task']}/{label(r['method'])}" for r in
 # robot. The printed lines sort the short variants by the rule. With the committed seeds the
 # short variants split about evenly. In the lower right (the models over-promise) lie BNN+LSTM
 # and BNN+MLP on Ant, where the return is lost to the real robot's termination, which the models
-# do not predict well enough (docs/results.md §11: the evaluation episodes end by the done rule
-# after 30-90 of their 100 steps while the models promise about twice the real return), and
-# BNN+MLP on Swimmer, whose search leaves the data. In the lower left (the search falls short)
+# do not predict well enough (in the runs of docs/results.md §11, which log episode lengths, the
+# evaluation episodes end by the done rule after 29-90 of their 100 steps while the models
+# promise about twice the real return), BNN+MLP on Swimmer, whose search leaves the data, and
+# ME-TRPO on Half Cheetah. In the lower left (the search falls short)
 # lie ME-TRPO on every task but Half Cheetah and BNN+LSTM on Swimmer and Hopper: their policies
 # are poor on their own models too, so better models alone would not lift them; a longer
 # search was tried on Ant only (§11.9, a tie). None of the single changes §11 measured on Ant

@@ -313,9 +313,10 @@ print(f"mean wall s per run: {np.mean(wall):.0f} (one thread); sum {sum(wall) / 
 # The paper's claim itself is about *speed*, so it gets its own rule (fixed before the
 # paper-profile runs): per seed, the number of iterations each update needs to reach the
 # authors' online level (a seed that never reaches it counts as the whole budget, a lower bound
-# on its true number, so censoring can only hide an advantage, never create one). **The claim
-# holds** for a (transfer, method) pair when online needs fewer iterations than offline by more
-# than two standard errors of the difference over the seeds.
+# on its true number). **The claim holds** for a (transfer, method) pair when online needs fewer
+# iterations than offline by more than two standard errors of the difference over the seeds,
+# and every online seed reached the level: a censored offline seed can only understate online's
+# advantage, but a censored online seed would flatter it.
 
 # %%
 def iterations_to(y: np.ndarray, level: float) -> np.ndarray:
@@ -343,13 +344,14 @@ for name in transfers:
             finals.append(y[:, -1])
         diff, se, verdicts[name, method] = analysis.compare(*finals)
         saved, saved_se, faster = analysis.compare(needed[1], needed[0])  # offline − online
-        claims[name, method] = faster == "ahead"
+        claims[name, method] = faster == "ahead" and bool((needed[1] < y.shape[1]).all())
         adaptation.append(row | {"at": float(x[-1]), "online_minus_offline": round(diff, 1),
                                  "se": round(se, 1), "verdict": verdicts[name, method],
                                  "offline_iterations": round(float(needed[0].mean()), 1),
                                  "online_iterations": round(float(needed[1].mean()), 1),
                                  "iterations_saved": round(saved, 1),
                                  "iterations_saved_se": round(saved_se, 1),
+                                 "iterations_budget": y.shape[1],
                                  "claim_holds": claims[name, method]})
 write_csv(Path(out_dir) / "05_adaptation.csv", adaptation)
 for name in transfers:
@@ -361,9 +363,8 @@ for name in transfers:
     print(f"{'':>{len(name)}}  online − offline at {mine[0]['at']:,.0f}: " + ", ".join(
         f"{plotting.BASE_LABEL[r['method']]} {r['online_minus_offline']:+.1f} ± {r['se']:.1f} "
         f"({r['verdict']})" for r in mine))
-    budget = len(runs[name, methods[0], "online"][0])
     print(f"{'':>{len(name)}}  iterations to the authors' online level per seed (never = "
-          f"{budget}), offline / online: " + ", ".join(
+          f"{mine[0]['iterations_budget']}), offline / online: " + ", ".join(
               f"{plotting.BASE_LABEL[r['method']]} {r['offline_iterations']:g} / "
               f"{r['online_iterations']:g} (saved {r['iterations_saved']:+.1f} ± "
               f"{r['iterations_saved_se']:.1f})" for r in mine))
@@ -373,7 +374,7 @@ for verdict in ("ahead", "tie", "behind"):
           f"{len(verdicts)} (transfer, method) pairs")
 held = [f"{n}/{m}" for (n, m), c in claims.items() if c]
 print(f"the claim (online reaches the authors' online level in fewer iterations, beyond 2 "
-      f"standard errors) holds for {len(held)} of {len(claims)} pairs ({', '.join(held) or 'none'})")
+      f"standard errors, every online seed reaching it) holds for {len(held)} of {len(claims)} pairs ({', '.join(held) or 'none'})")
 
 # %%
 def difference_strip(fig, spec) -> None:

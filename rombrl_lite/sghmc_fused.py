@@ -30,7 +30,7 @@ FUSE_MIN = 1 << 13
 paper's 2x100 goal-switching network (11.6k), whose readable counter noise costs more than its
 whole compiled step (measured on one thread of an AVX2-only EPYC, beside two runs: 1000 steps of
 its fit 13.0 s readable, 5.5 s compiled; the compile, once per shape and machine, ~200 s, then
-~15 s a process from torch's disk cache, against ~60 s saved per fit of 10 000 steps). Smaller
+~15 s a process from torch's disk cache, against ~75 s saved per fit of 10 000 steps). Smaller
 groups (tests, toy models) stay readable."""
 
 
