@@ -490,10 +490,11 @@ def model_side(task: str, method: str) -> dict:
 mechanism = [model_side(t, m) for t in tasks for m in MB]
 write_csv(Path(out_dir) / "04_mechanism.csv", mechanism)
 fig, ax = plt.subplots(figsize=(6.4, 4.6))
+MARKERS = {"swimmer": "o", "hopper": "s", "half_cheetah": "^", "ant": "D"}
 for r in mechanism:
     ax.scatter(r["model_ratio"], r["ratio"], s=40 + 800 * r["sim_out_of_range"],
-               color=method_style(r["method"])["color"], marker={"swimmer": "o", "hopper": "s", "half_cheetah": "^", "ant": "D"}.get(
-                   r["task"], "o"), alpha=0.8)
+               color=method_style(r["method"])["color"], marker=MARKERS.get(r["task"], "o"),
+               alpha=0.8)
     ax.annotate(f"{r['task']}", (r["model_ratio"], r["ratio"]), fontsize=6,
                 xytext=(4, 3), textcoords="offset points")
 top = max(1.4, np.nanmax([[r["model_ratio"], r["ratio"]] for r in mechanism] + [[0, 0]]) + 0.1)
