@@ -96,7 +96,7 @@ from rombrl_lite.plotting import (
     save_figure,
 )
 from rombrl_lite.policy_paths import policy_paths, real_path
-from rombrl_lite.results import load_checkpoint, read_metrics, write_csv
+from rombrl_lite.results import load_checkpoint, read_metrics, read_runs, write_csv
 from rombrl_lite.sweep import sweep
 from rombrl_lite.toy import toy_function
 from rombrl_lite.trpo import flat_grad
@@ -241,7 +241,7 @@ print(f"the online update: new-region MSE x{after / before:.3g} (from {before:.3
 # |---|---|---|---|
 # | smoke (CI) | goal switching | [0] | 12 (2 iterations each) |
 # | quick | + Backward Snake, Backward Ant | [0, 1, 2] | 108 |
-# | paper | goal switching (the backward tasks when asked: days, use `backend="ray"`) | [0, 1, 2, 3, 4] | 60 |
+# | paper | goal switching (the backward ones when asked: days) | [0, 1, 2, 3, 4] | 60 |
 #
 # Finished runs (`DONE`) are re-used, so re-running the notebook only plots; the measured
 # runtimes are in `environment.md`.
@@ -374,7 +374,8 @@ for verdict in ("ahead", "tie", "behind"):
           f"{len(verdicts)} (transfer, method) pairs")
 held = [f"{n}/{m}" for (n, m), c in claims.items() if c]
 print(f"the claim (online reaches the authors' online level in fewer iterations, beyond 2 "
-      f"standard errors, every online seed reaching it) holds for {len(held)} of {len(claims)} pairs ({', '.join(held) or 'none'})")
+      f"standard errors, every online seed reaching it) holds for {len(held)} of "
+      f"{len(claims)} pairs ({', '.join(held) or 'none'})")
 
 # %%
 def difference_strip(fig, spec) -> None:
@@ -657,6 +658,86 @@ if "goal_switching" in transfers:
     for (method, update), (again, recorded) in reruns.items():
         print(f"{method:>9} {update:>8}: re-run {again:9.2f}, committed {recorded:9.2f} "
               f"(difference {again - recorded:+.2f})")
+
+# %% [markdown]
+# ## 5. Goal switching at the paper's scale: the runs so far
+# **In the paper:** the same goal-switching panel, at the appendix table's settings (15 outer
+# iterations of 50 TRPO updates, the paper's 10 000-step fit). The package's own paper-profile
+# runs of it (`results/transfer-paper-*`, 5 seeds per variant when complete; their schedule is
+# in results/README.md) are read here when this notebook runs at another profile, nothing is
+# run. The rule is section 3's, fixed before those runs: per seed, the iterations each update
+# needs to reach the authors' online level; the claim holds for a method when online needs
+# fewer, beyond two standard errors, with every online seed reaching it. A method with fewer
+# than two finished seeds in either update gets no verdict.
+
+# %%
+paper_gs, paper_claims = {}, {}
+if profile != "paper" and "goal_switching" in transfers:
+    for method in methods:
+        for update in UPDATES:
+            base = Path(results_dir) / f"transfer-paper-{update}" / "diff_drive_switched"
+            done = sorted(f for f in (base / key(method, update)).glob("seed*")
+                          if (f / "DONE").exists())
+            if done:
+                paper_gs[method, update] = read_runs({0: done})[0]
+for method in methods:
+    level = (AUTHORS["goal_switching"].get(f"online_{method}") or [(0, math.nan)])[-1][1]
+    groups = [paper_gs.get((method, u), []) for u in UPDATES]
+    needed = [iterations_to(analysis.curve(g)[1], level) if g else np.array([]) for g in groups]
+    finals = [", ".join(f"{rows[-1]['eval_return_mean']:.0f}" for rows in g) or "none"
+              for g in groups]
+    line = (f"{plotting.BASE_LABEL[method]}: seeds done offline {len(groups[0])}, online "
+            f"{len(groups[1])}; final return offline {finals[0]}, online {finals[1]}")
+    if min(len(g) for g in groups) >= 2:
+        saved, saved_se, faster = analysis.compare(needed[1], needed[0])
+        budget = analysis.curve(groups[1])[1].shape[1]
+        paper_claims[method] = faster == "ahead" and bool((needed[1] < budget).all())
+        line += (f"; iterations to {level:g}: offline {needed[0].mean():.1f}, online "
+                 f"{needed[1].mean():.1f} (saved {saved:+.1f} ± {saved_se:.1f}): claim "
+                 f"{'holds' if paper_claims[method] else 'not shown'}")
+    else:
+        line += "; no verdict (fewer than two seeds in an update)"
+    if paper_gs:
+        print(line)
+if not paper_gs:
+    print("no finished paper-profile goal-switching runs under", Path(results_dir))
+
+# %%
+if paper_gs:
+    fig, axes = plotting.panels(len(methods))
+    for ax, method in zip(axes, methods, strict=True):
+        for update in UPDATES:
+            style = method_style(key(method, update))
+            if (method, update) in paper_gs:
+                x, y = analysis.curve(paper_gs[method, update])
+                mean_std_curve(ax, x, y, f"{update}, paper ({len(y)} seed"
+                               f"{'s' if len(y) > 1 else ''})", alpha=0.15, ddof=1, **style)
+            x, y = analysis.curve(runs["goal_switching", method, update])
+            ax.plot(x, y.mean(0), color="0.55", ls=style["ls"], lw=1.0,
+                    label=f"{update}, quick (mean of {len(y)})")
+        plotting.draw_reference(ax, "transfer", "goal_switching",
+                                only={key(method, u) for u in UPDATES})
+        ax.set(title=f"goal switching, {plotting.BASE_LABEL[method]}",
+               ylabel="evaluation return", xlabel="real training transitions on the new task")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.suptitle("Goal switching at the paper's scale (the finished runs) beside quick",
+                 fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, "05_goal_switching_paper", out_dir)
+    plt.show()
+
+# %% [markdown]
+# **What to notice.** Each panel is one method: its paper-profile runs (solid online, dashed
+# offline, mean ± std over the finished seeds) against quick's means in grey and the authors'
+# points. The paper profile runs 15 iterations where quick runs 8, so its curves go about twice
+# as far. The lines above the figure say how many seeds each update has finished; until every
+# update of a method has at least two, the claim is not judged for it, and the campaign is not
+# complete until each has five. The first pair to finish (BNN+LSTM, seed 0, 2026-12-23) looks
+# like the paper's claim and unlike quick: the online run is at about −650 one iteration after
+# the switch, while the offline run climbs to about −870 and stays there for the 15 iterations,
+# as if its refitted posterior had settled on the source's data. One seed is an anecdote: the
+# verdict waits for the others.
 
 # %% [markdown]
 # ## Exercises
