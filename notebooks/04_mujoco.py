@@ -458,8 +458,8 @@ if require_fidelity:
 # ### Why the short variants fall short: the models' return beside the robot's
 # **In the paper:** nowhere (the authors report no variant below their own curves). For each
 # variant below 0.8, two logged columns at the same reference point tell apart two places where
-# the return can be lost (a reading of what every run logs, fixed here before this cell was
-# written, not a new experiment):
+# the return can be lost (a reading of what every run logs, not a new experiment, and a rule
+# chosen after a first look at these columns, so a description rather than a test):
 #
 # * **the search falls short**: the policy's return *on the models* (`best_model_return`, the
 #   policy search's own score) is below 0.8 of the authors as well, so the search does not find
