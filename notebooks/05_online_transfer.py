@@ -322,8 +322,19 @@ print(f"mean wall s per run: {np.mean(wall):.0f} (one thread); sum {sum(wall) / 
 def iterations_to(y: np.ndarray, level: float) -> np.ndarray:
     """Per seed (a row of ``y``, seeds x iterations): the first iteration, counted from 0, whose
     return reaches ``level``; a seed that never does counts as the budget, ``y.shape[1]``."""
-    hit = y >= level
-    return np.where(hit.any(axis=1), hit.argmax(axis=1), y.shape[1]).astype(float)
+    steps = np.arange(y.shape[1])
+    return np.array([y.shape[1] if (it := analysis.first_reach(steps, row, level)) is None
+                     else it for row in y], dtype=float)
+
+
+def transfer_claim(y_offline: np.ndarray, y_online: np.ndarray, level: float):
+    """The claim's rule on two groups of curves (seeds x iterations): the iterations each seed
+    needs (offline, online), online's saving (offline − online) and its standard error, and
+    whether the claim holds (saving beyond 2 SE, every online seed reaching ``level``)."""
+    offline, online = iterations_to(y_offline, level), iterations_to(y_online, level)
+    saved, se, faster = analysis.compare(online, offline)
+    reached = bool((online < y_online.shape[1]).all())
+    return offline, online, saved, se, faster == "ahead" and reached
 
 
 adaptation, verdicts, claims = [], {}, {}
@@ -332,10 +343,10 @@ for name in transfers:
         theirs = AUTHORS[name].get(f"online_{method}")
         row = {"transfer": name, "method": method,
                "authors_online_level": theirs[-1][1] if theirs else math.nan}
-        finals, needed = [], []
+        finals, curves = [], []
         for update in UPDATES:
             x, y = analysis.curve(runs[name, method, update])
-            needed.append(iterations_to(y, row["authors_online_level"]))
+            curves.append(y)
             hit = np.flatnonzero(y.mean(0) >= row["authors_online_level"])
             row |= {f"{update}_first_iteration": int(hit[0]) if hit.size else "never",
                     f"{update}_final": round(float(y.mean(0)[-1]), 1),
@@ -343,8 +354,8 @@ for name in transfers:
                         [r["eval_return_mean"] for r in source_last[name, method, update]])), 1)}
             finals.append(y[:, -1])
         diff, se, verdicts[name, method] = analysis.compare(*finals)
-        saved, saved_se, faster = analysis.compare(needed[1], needed[0])  # offline − online
-        claims[name, method] = faster == "ahead" and bool((needed[1] < y.shape[1]).all())
+        *needed, saved, saved_se, claims[name, method] = transfer_claim(
+            *curves, row["authors_online_level"])
         adaptation.append(row | {"at": float(x[-1]), "online_minus_offline": round(diff, 1),
                                  "se": round(se, 1), "verdict": verdicts[name, method],
                                  "offline_iterations": round(float(needed[0].mean()), 1),
@@ -683,15 +694,13 @@ if profile != "paper" and "goal_switching" in transfers:
 for method in methods:
     level = (AUTHORS["goal_switching"].get(f"online_{method}") or [(0, math.nan)])[-1][1]
     groups = [paper_gs.get((method, u), []) for u in UPDATES]
-    needed = [iterations_to(analysis.curve(g)[1], level) if g else np.array([]) for g in groups]
     finals = [", ".join(f"{rows[-1]['eval_return_mean']:.0f}" for rows in g) or "none"
               for g in groups]
     line = (f"{plotting.BASE_LABEL[method]}: seeds done offline {len(groups[0])}, online "
             f"{len(groups[1])}; final return offline {finals[0]}, online {finals[1]}")
     if min(len(g) for g in groups) >= 2:
-        saved, saved_se, faster = analysis.compare(needed[1], needed[0])
-        budget = analysis.curve(groups[1])[1].shape[1]
-        paper_claims[method] = faster == "ahead" and bool((needed[1] < budget).all())
+        *needed, saved, saved_se, paper_claims[method] = transfer_claim(
+            *(analysis.curve(g)[1] for g in groups), level)
         line += (f"; iterations to {level:g}: offline {needed[0].mean():.1f}, online "
                  f"{needed[1].mean():.1f} (saved {saved:+.1f} ± {saved_se:.1f}): claim "
                  f"{'holds' if paper_claims[method] else 'not shown'}")
