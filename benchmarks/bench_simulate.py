@@ -39,7 +39,7 @@ from rombrl_lite.bnn import ModelConfig, ProbabilisticMLP
 from rombrl_lite.envs import get_task
 from rombrl_lite.models import MinMaxScaler, SampledModels, mlp_forward
 from rombrl_lite.policies import make_policy
-from rombrl_lite.simulate import simulate
+from rombrl_lite.rollout import simulate
 
 from .common import header, interleaved, threads
 

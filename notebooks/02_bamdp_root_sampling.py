@@ -89,8 +89,7 @@ from rombrl_lite.envs import get_task, make_env
 from rombrl_lite.models import SampledModels
 from rombrl_lite.plotting import save_figure
 from rombrl_lite.policies import GaussianLSTMPolicy, GaussianMLPPolicy, gaussian_log_prob
-from rombrl_lite.rollout import collect
-from rombrl_lite.simulate import ROOT_SAMPLING, model_returns, simulate
+from rombrl_lite.rollout import ROOT_SAMPLING, collect, model_returns, simulate
 from rombrl_lite.trajectories import Trajectories
 from rombrl_lite.trpo import TRPOConfig, advantages, flat_grad, surrogate, update
 
@@ -262,7 +261,7 @@ colours = plt.get_cmap("tab20" if k > 10 else "tab10")  # one colour per posteri
 #
 # which is exactly the BAMDP's history distribution: conditioning on the history and
 # marginalising over a $\theta$ drawn at the root *is* the Bayesian belief update, done
-# implicitly. `rombrl_lite.simulate.simulate` has three modes (`root_sampling=`,
+# implicitly. `rombrl_lite.rollout.simulate` has three modes (`root_sampling=`,
 # docs/method.md §2.4):
 #
 # * `per_trajectory` (the paper's Algorithm 2; the default): $m_{n,t} = m_n$, drawn once per

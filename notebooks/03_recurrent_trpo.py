@@ -72,9 +72,8 @@ from rombrl_lite.baselines import train_trpo
 from rombrl_lite.config import BEFORE_ORIGINAL_RULES
 from rombrl_lite.plotting import mean_std_curve, save_figure
 from rombrl_lite.policies import GaussianLSTMPolicy, GaussianMLPPolicy, gaussian_log_prob, mean_kl
-from rombrl_lite.provenance import write_config
 from rombrl_lite.records import added_since, diff_dicts
-from rombrl_lite.results import atomic_write_text, read_metrics, write_csv
+from rombrl_lite.results import atomic_write_text, read_metrics, write_config, write_csv
 from rombrl_lite.rollout import collect
 from rombrl_lite.trpo import (
     TRPOConfig,

@@ -121,7 +121,7 @@ from rombrl_lite.envs import get_task
 from rombrl_lite.experiment import make_algorithm
 from rombrl_lite.plotting import mean_std_curve, method_label, method_style, save_figure
 from rombrl_lite.results import read_runs, write_csv
-from rombrl_lite.simulate import simulate
+from rombrl_lite.rollout import simulate
 from rombrl_lite.sweep import sweep
 
 VERSION_NOTE = (f"ours: rllab-style centre-of-mass envs on MuJoCo {mujoco.__version__}; "
@@ -542,7 +542,7 @@ print("leaves the data:", ", ".join(f"{r['task']}/{label(r['method'])}" for r in
 # model uncertainty better than an ensemble, whose members agree far from the data. The paper
 # shows this on the 1-D toy (notebook 01) and builds root sampling on it; it does not measure it
 # on MuJoCo. We do. Root sampling only adds robustness where the k sampled models disagree about
-# their mistakes. Per outer iteration, on the held-out real episodes (`rombrl_lite.calibration`):
+# their mistakes. Per outer iteration, on the held-out real episodes (`rombrl_lite.models`):
 # spread / error after 1 and 10 steps (the equation at the top), and the explained variance of
 # the reward's dimension (the centre-of-mass velocity).
 
@@ -612,8 +612,8 @@ print(f"the BNN's 1-step ratio below the ensemble's on {len(below)} of {len(task
 # %%
 from rombrl_lite.algorithms import new_policy, transitions
 from rombrl_lite.bnn import BNN
-from rombrl_lite.calibration import calibration_metrics
 from rombrl_lite.envs import make_env
+from rombrl_lite.models import calibration_metrics
 from rombrl_lite.results import read_metrics
 from rombrl_lite.rollout import collect
 from rombrl_lite.trajectories import split_steps

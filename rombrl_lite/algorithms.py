@@ -13,10 +13,10 @@ methods replace the refit of step 2 by the online posterior update (docs/method.
    σ = 3·U(0, 1) (iteration 0: the untrained policy); D ← D ∪ new training transitions;
 2. **fit** the dynamics posterior p(θ | D), warm-started (BNN: SGHMC, k = 20 samples tempered by
    ``scale``; ensemble: Adam); check it on the held-out episodes (NLL, explained variance,
-   H-step error, spread/error: :mod:`rombrl_lite.calibration`);
+   H-step error, spread/error: :mod:`rombrl_lite.models`);
 3. **optimise the policy** on the models: up to ``budget.inner`` TRPO iterations, each on
    ``budget.sim_steps · samples_multiplier`` simulated steps from real initial states, a model
-   drawn at the root of every trajectory (:func:`~rombrl_lite.simulate.simulate`); every
+   drawn at the root of every trajectory (:func:`~rombrl_lite.rollout.simulate`); every
    ``score_every`` iterations the policy is scored by its mean model return over all k models
    from ``scoring_starts`` fixed real start states; early stopped; the best scored policy
    kept (the original code's rules, docs/method.md §4);
@@ -46,21 +46,22 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from . import calibration
 from .bnn import BNN, BNNConfig, StackedRegressor
 from .checks import check_choice, check_int, is_number
 from .ensemble import Ensemble, EnsembleConfig
 from .envs import EnvOptions, get_task, make_env
-from .models import SampledModels
+from .models import SampledModels, calibration_metrics, out_of_range_fractions
 from .online import COMPACT, data_log_likelihood, fit_online
 from .policies import Policy, PolicyConfig, make_policy
 from .precision import ROLLOUT_DTYPES, torch_dtype
 from .results import metrics_row
-from .rollout import NOISE_SCALE, collect, evaluate
-from .simulate import (
+from .rollout import (
     BALANCED,
+    NOISE_SCALE,
     PAPER_ROOT_SAMPLING,
     ROOT_SAMPLING,
+    collect,
+    evaluate,
     model_returns,
     simulate_steps,
 )
@@ -95,13 +96,13 @@ class ModelBasedSettings:
     balanced: bool = BALANCED
     """Root sampling deals the n trajectories out evenly over the k models (each trajectory's
     model still uniform; keeps the batched forward dense) or, False, draws each i.i.d. (the
-    literal Algorithm 2). See :func:`~rombrl_lite.simulate.draw_models`."""
+    literal Algorithm 2). See :func:`~rombrl_lite.rollout.draw_models`."""
     sample_noise: bool = False
     """Add the models' learned noise N(0, Q) in simulation. Paper code: no."""
     sim_refill: bool = True
     """Each TRPO batch holds at least Samples valid simulated steps: trajectories that the
     task's done rule (Ant) or a diverging model ends early are made up by more from fresh start
-    states (the original code's sampler; :func:`~rombrl_lite.simulate.simulate_steps`). False:
+    states (the original code's sampler; :func:`~rombrl_lite.rollout.simulate_steps`). False:
     exactly Samples / T trajectories however early they end (this package before 2026-12-21).
     Only terminating tasks see a difference."""
     dynamics_inputs: str = "full"
@@ -343,12 +344,12 @@ class ModelBased(RealEnvMethod):
     def check_models(self, holdout_episodes: Trajectories | None) -> dict[str, float]:
         """The fitted models on this iteration's held-out episodes: the mixture's negative log
         predictive density, the mean prediction's squared error and the calibration columns
-        (:func:`~rombrl_lite.calibration.calibration_metrics`). Empty without held-out data."""
+        (:func:`~rombrl_lite.models.calibration_metrics`). Empty without held-out data."""
         if holdout_episodes is None:
             return {}
         x, y = transitions(holdout_episodes)
         return {"model_nll": self.models.nll(x, y), "model_mse": self.models.mse(x, y),
-                **calibration.calibration_metrics(self.models, holdout_episodes,
+                **calibration_metrics(self.models, holdout_episodes,
                                                   self.task.reward_dims)}
 
     def optimise_policy(self, models: SampledModels, timer: Timer,
@@ -374,7 +375,7 @@ class ModelBased(RealEnvMethod):
                                      b.horizon, steps, s.sim_refill, s.root_sampling,
                                      generator=self.generator, balanced=s.balanced,
                                      sample_noise=s.sample_noise)
-                any_dim, each_dim = calibration.out_of_range_fractions(
+                any_dim, each_dim = out_of_range_fractions(
                     models, sim.batch.next_obs[sim.batch.mask])
                 outside.append(any_dim)
                 per_dim.append(each_dim)

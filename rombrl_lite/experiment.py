@@ -38,7 +38,6 @@ import torch
 from .algorithms import ModelBased
 from .baselines import build_baseline
 from .config import MODEL_FREE, ExperimentConfig, Settings, resolve, resolved_dict
-from .provenance import record_resume, write_config
 from .records import describe, run_diffs
 from .results import (
     BadRunFolder,
@@ -48,8 +47,10 @@ from .results import (
     load_checkpoint,
     migrate_record,
     read_config,
+    record_resume,
     remove_stale_tmp,
     save_checkpoint,
+    write_config,
     write_csv,
 )
 from .transfer import check_source, source_identity

@@ -19,8 +19,7 @@ from torch import Tensor
 from .envs.tasks import TaskSpec
 from .models import SampledModels
 from .policies import Policy
-from .rollout import collect
-from .simulate import simulate
+from .rollout import collect, simulate
 from .trajectories import Trajectories
 
 

@@ -5,8 +5,14 @@ import math
 import pytest
 import torch
 
-from rombrl_lite.calibration import calibration_metrics, explained_variance, h_step, out_of_range
-from rombrl_lite.models import MinMaxScaler, SampledModels
+from rombrl_lite.models import (
+    MinMaxScaler,
+    SampledModels,
+    calibration_metrics,
+    explained_variance,
+    h_step,
+    out_of_range,
+)
 from rombrl_lite.trajectories import Trajectories
 
 S, A = 2, 1  # state and action sizes

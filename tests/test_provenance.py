@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from rombrl_lite.precision import cpu_has_bf16
-from rombrl_lite.provenance import DIFF_FILE, provenance, write_config
+from rombrl_lite.results import DIFF_FILE, provenance, write_config
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 LEGACY = RESULTS / "LEGACY_DIRTY.txt"

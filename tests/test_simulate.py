@@ -11,7 +11,7 @@ from rombrl_lite.envs import get_task
 from rombrl_lite.envs.tasks import never_done
 from rombrl_lite.models import MinMaxScaler, SampledModels
 from rombrl_lite.policies import make_policy
-from rombrl_lite.simulate import draw_models, model_returns, simulate, simulate_steps
+from rombrl_lite.rollout import draw_models, model_returns, simulate, simulate_steps
 
 
 def identity_scaler(dim: int) -> MinMaxScaler:
