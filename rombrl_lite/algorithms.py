@@ -53,7 +53,7 @@ from .envs import EnvOptions, get_task, make_env
 from .models import SampledModels, calibration_metrics, out_of_range_fractions
 from .online import COMPACT, data_log_likelihood, fit_online
 from .policies import Policy, PolicyConfig, make_policy
-from .precision import ROLLOUT_DTYPES, torch_dtype
+from .precision import DEFAULT_DEVICE, ROLLOUT_DTYPES, check_device, torch_device, torch_dtype
 from .results import metrics_row
 from .rollout import (
     BALANCED,
@@ -142,7 +142,14 @@ class ModelBasedSettings:
     transfer_from: str | None = None
     """A finished run's folder: start from its real data and dynamics model with a fresh
     policy (the transfer protocol of docs/method.md §7, :mod:`rombrl_lite.transfer`)."""
+    device: str = DEFAULT_DEVICE
+    """Where the dynamics fit and the policy search's simulated rollouts and scoring run: "cpu"
+    or "cuda" / "cuda:N" (MuJoCo, the real data, the TRPO step and the checkpoint stay on the
+    CPU; the random draws are the CPU run's). rombrl_lite.precision. Not in the paper (a speed
+    option); **not yet run on a GPU**."""
+
     def __post_init__(self) -> None:
+        check_device(self.device)
         check_choice("root_sampling", self.root_sampling, ROOT_SAMPLING)
         check_choice("dynamics_inputs", self.dynamics_inputs, DYNAMICS_INPUTS)
         check_choice("rollout_dtype", self.rollout_dtype, ROLLOUT_DTYPES)
@@ -252,12 +259,14 @@ class ModelBased(RealEnvMethod):
         if not isinstance(settings, ModelBasedSettings):
             raise ValueError(f"method {cfg.method!r} is not model-based")
         s, task = self.settings, self.task
+        self.device = torch_device(s.device)  # a GPU that is not there: refused here
         self.policy = self._fresh_policy(0)
         in_dim, seed = task.obs_dim + task.act_dim, self.seed_for(MODEL)
         kind = Ensemble if cfg.spec.dynamics == "ensemble" else BNN
         hidden = task.position_dims if s.dynamics_inputs == "no_position" else ()
         self.dynamics: StackedRegressor = kind(in_dim, task.obs_dim, s.dynamics, seed=seed,
-                                               progress=progress, ignore_inputs=hidden)
+                                               progress=progress, ignore_inputs=hidden,
+                                               device=self.device)
         self.generator = torch.Generator().manual_seed(self.seed_for(SIM))
         self.baseline = LinearFeatureBaseline.for_run(s.trpo)  # None: one per batch
         # The fixed start states the policy is scored from: real initial states of seeded
@@ -297,10 +306,12 @@ class ModelBased(RealEnvMethod):
             model_metrics = self.check_models(holdout_episodes)
         # 3. the policy search on root-sampled fictitious rollouts of k sampled models
         # "float32" keeps the layout its runs were made with; "auto"/"bfloat16" the faster one
-        dtype = torch_dtype(self.settings.rollout_dtype)
+        # (on the ``device``: copies of the models, which stay on the CPU for the checkpoint)
+        dtype = torch_dtype(self.settings.rollout_dtype, device=self.device)
         fast = self.settings.rollout_dtype != "float32"
-        search = self.optimise_policy(self.models.to(dtype), timer,
-                                      batch_models=self.models.to(dtype, out_major=fast))
+        search = self.optimise_policy(
+            self.models.to(dtype, device=self.device), timer,
+            batch_models=self.models.to(dtype, out_major=fast, device=self.device))
         # 4. evaluate on the real environment (and count the steps)
         with timer("eval"):
             evaluation = self.evaluate(self.policy)
@@ -366,26 +377,34 @@ class ModelBased(RealEnvMethod):
             self.reset_policy()
         steps = b.sim_steps * self.cfg.samples_multiplier
         self.policy.reset_std()
+        # the simulation's policy: the policy itself on the CPU, else its copy on the device,
+        # refreshed after every TRPO step (which runs on the CPU, on the batch copied back)
+        sim_policy = self.policy if self.device.type == "cpu" else \
+            copy.deepcopy(self.policy).to(self.device)
+        starts = self.starts.to(self.device)
         best, best_at, best_policy, it = -math.inf, 0, None, 0
         outside, per_dim, ended, episodes = [], [], [], []
         for it in tqdm(range(1, b.inner + 1), disable=not self.progress, desc="policy",
                        leave=False):
             with timer("sim"):
-                sim = simulate_steps(batch_models, self.policy, self.task, self.starts,
+                sim = simulate_steps(batch_models, sim_policy, self.task, starts,
                                      b.horizon, steps, s.sim_refill, s.root_sampling,
                                      generator=self.generator, balanced=s.balanced,
                                      sample_noise=s.sample_noise)
-                any_dim, each_dim = out_of_range_fractions(
-                    models, sim.batch.next_obs[sim.batch.mask])
+                batch = sim.batch.cpu()
+                any_dim, each_dim = out_of_range_fractions(self.models,
+                                                           batch.next_obs[batch.mask])
                 outside.append(any_dim)
                 per_dim.append(each_dim)
                 ended.append(float(sim.ended.float().mean()))
-                episodes.append(sim.batch.n_episodes)
+                episodes.append(batch.n_episodes)
             with timer("trpo"):
-                update(self.policy, sim.batch, s.trpo, self.baseline)
+                update(self.policy, batch, s.trpo, self.baseline)
+                if sim_policy is not self.policy:
+                    sim_policy.load_state_dict(self.policy.state_dict())
             if it % s.score_every == 0 or it == b.inner:
                 with timer("score"):
-                    score = self.score_on_models(models)
+                    score = self.score_on_models(models, sim_policy)
                 if score > best or best_policy is None:
                     best, best_at = score, it
                     best_policy = copy.deepcopy(self.policy.state_dict())
@@ -398,11 +417,14 @@ class ModelBased(RealEnvMethod):
                 "sim_episodes": float(np.mean(episodes)),
                 **{f"sim_oor_d{i}": float(v) for i, v in enumerate(dims)}}
 
-    def score_on_models(self, models: SampledModels) -> float:
+    def score_on_models(self, models: SampledModels, policy: Policy | None = None) -> float:
         """Mean model return of the deterministic policy over all k models and the fixed start
         states, over all T steps (the original code's policy validation; with
-        ``scoring_stops_at_done`` a trajectory ends at the task's done rule)."""
-        return float(model_returns(models, self.policy, self.task, self.scoring_starts,
+        ``scoring_stops_at_done`` a trajectory ends at the task's done rule). ``policy``: the
+        policy on the models' device (default: the policy)."""
+        policy = self.policy if policy is None else policy
+        return float(model_returns(models, policy, self.task,
+                                   self.scoring_starts.to(models.device),
                                    self.cfg.budget.horizon,
                                    self.settings.scoring_stops_at_done).nanmean())
 

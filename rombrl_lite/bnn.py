@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 
 from .checks import check_choice, check_int, check_positive, is_int
 from .models import MinMaxScaler, SampledModels, check_activation, mlp_forward
-from .precision import FIT_DTYPES, fit_autocast, flush_denormals
+from .precision import DEFAULT_DEVICE, FIT_DTYPES, fit_autocast, flush_denormals
 from .sghmc import NOISES, check_mdecay
 from .sghmc_fused import FusedSGHMC
 
@@ -266,8 +266,9 @@ class ProbabilisticMLP(nn.Module):
         return self.neg_log_likelihood(xs, ys) + self.neg_log_prior(cfg) / num_data
 
     def snapshot(self) -> list[torch.Tensor]:
-        """Copies of [*weights, *biases, log_q] (the order :meth:`to_sampled` expects)."""
-        return [p.detach().clone() for p in (*self.weights, *self.biases, self.log_q)]
+        """CPU copies of [*weights, *biases, log_q] (the order :meth:`to_sampled` expects)."""
+        return [p.detach().to("cpu", copy=True) for p in (*self.weights, *self.biases,
+                                                          self.log_q)]
 
     def to_sampled(self, snapshots: list[list[torch.Tensor]], x_scaler: MinMaxScaler,
                    y_scaler: MinMaxScaler, residual: bool,
@@ -288,11 +289,13 @@ class StackedRegressor:
     ``members`` networks are trained side by side as one :class:`ProbabilisticMLP`.
     ``progress`` shows a tqdm bar (with ETA) during each fit. ``ignore_inputs``: input columns
     the networks do not see (the input scaler maps them to 0; the residual still adds the whole
-    state), e.g. ME-TRPO's dynamics without the centre-of-mass position."""
+    state), e.g. ME-TRPO's dynamics without the centre-of-mass position. ``device``: where the
+    network and its training data live during a fit (rombrl_lite.precision); the initial
+    weights, the minibatch draws, the state_dict and the returned samples are the CPU's."""
 
     def __init__(self, in_dim: int, out_dim: int, config: ModelConfig, members: int,
-                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = ()
-                 ) -> None:
+                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = (),
+                 device: torch.device | str = DEFAULT_DEVICE) -> None:
         check_int("in_dim", in_dim, 1)
         check_int("out_dim", out_dim, 1)
         check_int("members", members, 1)
@@ -301,8 +304,10 @@ class StackedRegressor:
                              f"in_dim={in_dim}, out_dim={out_dim}")
         self.in_dim, self.out_dim, self.config, self.progress = in_dim, out_dim, config, progress
         self.generator = torch.Generator().manual_seed(seed)
+        self.device = torch.device(device)
         self.net = ProbabilisticMLP(members, in_dim, out_dim, config.hidden, config.activation,
-                                    self.generator, config.bias_init, config.lambda_init)
+                                    self.generator, config.bias_init, config.lambda_init
+                                    ).to(self.device)
         self.x_scaler = MinMaxScaler(in_dim, config.scaler_range, ignore_inputs)
         self.y_scaler = MinMaxScaler(out_dim, config.scaler_range)
         self._cursor = torch.zeros(members, dtype=torch.long)
@@ -311,7 +316,7 @@ class StackedRegressor:
         """Everything a warm-started fit depends on (for checkpoints): the network (the chain's
         position), the scaler bounds and the generator. Adam and SGHMC states (and the
         contiguous-minibatch cursor) are rebuilt at every fit, so they are not part of it."""
-        return {"net": {k: v.clone() for k, v in self.net.state_dict().items()},
+        return {"net": {k: v.to("cpu", copy=True) for k, v in self.net.state_dict().items()},
                 "x_bounds": (self.x_scaler.low.clone(), self.x_scaler.high.clone()),
                 "y_bounds": (self.y_scaler.low.clone(), self.y_scaler.high.clone()),
                 "generator": self.generator.get_state()}
@@ -333,7 +338,8 @@ class StackedRegressor:
         self.x_scaler.update(x)
         self.y_scaler.update(target)
         self._cursor = torch.randint(x.shape[0], (self.net.members,), generator=self.generator)
-        return self.x_scaler.transform(x), self.y_scaler.transform(target)
+        return (self.x_scaler.transform(x).to(self.device),
+                self.y_scaler.transform(target).to(self.device))
 
     def minibatch(self, n: int) -> torch.Tensor:
         """[members, B] row indices: i.i.d. uniform, or the next contiguous chunk per member."""
@@ -346,7 +352,7 @@ class StackedRegressor:
 
     def batch_cost(self, xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
         """Sum over members of c = U/N on a fresh minibatch (members' gradients are separate)."""
-        idx = self.minibatch(xs.shape[0])
+        idx = self.minibatch(xs.shape[0]).to(xs.device)  # drawn on the CPU, as a CPU run
         return self.net.cost(xs[idx], ys[idx], xs.shape[0], self.config).sum()
 
     def adam(self, cost_fn: Callable[[], torch.Tensor], bar: tqdm) -> None:
@@ -358,7 +364,7 @@ class StackedRegressor:
         opt = torch.optim.Adam(self.net.parameters(), lr=self.config.adam_lr)
         for step in range(self.config.adam_steps):
             opt.zero_grad(set_to_none=True)
-            with fit_autocast(self.config.fit_dtype):
+            with fit_autocast(self.config.fit_dtype, self.device):
                 loss = cost_fn()
             _check_finite(loss, "Adam", step, f"adam_lr={self.config.adam_lr}")
             loss.backward()
@@ -417,10 +423,10 @@ class BNN(StackedRegressor):
     """
 
     def __init__(self, in_dim: int, out_dim: int, config: BNNConfig | None = None,
-                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = ()
-                 ) -> None:
+                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = (),
+                 device: torch.device | str = DEFAULT_DEVICE) -> None:
         super().__init__(in_dim, out_dim, config or BNNConfig(), members=1, seed=seed,
-                         progress=progress, ignore_inputs=ignore_inputs)
+                         progress=progress, ignore_inputs=ignore_inputs, device=device)
 
     def fit(self, x, y) -> SampledModels:
         """x: [N, in] (dynamics: [s, a]); y: [N, out] (dynamics: s'). Returns k samples."""
@@ -450,7 +456,7 @@ class BNN(StackedRegressor):
         samples = []
         for t in range(1, steps + 1):
             sampler.zero_grad(set_to_none=True)
-            with fit_autocast(cfg.fit_dtype):
+            with fit_autocast(cfg.fit_dtype, self.device):
                 loss = cost_fn()
             _check_finite(loss, "SGHMC", t, f"sghmc_lr={cfg.sghmc_lr}")
             loss.backward()

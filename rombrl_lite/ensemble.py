@@ -17,6 +17,7 @@ import torch
 from .bnn import ModelConfig, StackedRegressor
 from .checks import check_int
 from .models import SampledModels
+from .precision import DEFAULT_DEVICE
 
 
 @dataclass(frozen=True)
@@ -35,11 +36,11 @@ class Ensemble(StackedRegressor):
     """``fit(x, y)``: ``adam_steps`` Adam steps on every member, warm-started at each fit."""
 
     def __init__(self, in_dim: int, out_dim: int, config: EnsembleConfig | None = None,
-                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = ()
-                 ) -> None:
+                 seed: int = 0, progress: bool = False, ignore_inputs: tuple[int, ...] = (),
+                 device: torch.device | str = DEFAULT_DEVICE) -> None:
         config = config or EnsembleConfig()
         super().__init__(in_dim, out_dim, config, members=config.members, seed=seed,
-                         progress=progress, ignore_inputs=ignore_inputs)
+                         progress=progress, ignore_inputs=ignore_inputs, device=device)
 
     def fit(self, x, y) -> SampledModels:
         """x: [N, in] (dynamics: [s, a]); y: [N, out] (dynamics: s'). Returns the k members."""

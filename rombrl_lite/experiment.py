@@ -38,6 +38,7 @@ import torch
 from .algorithms import ModelBased
 from .baselines import build_baseline
 from .config import MODEL_FREE, ExperimentConfig, Settings, resolve, resolved_dict
+from .precision import DEFAULT_DEVICE, torch_device
 from .records import describe, run_diffs
 from .results import (
     BadRunFolder,
@@ -164,6 +165,8 @@ def run(
     end = outer if stop_at is None else min(_check_stop_at(stop_at), outer)
     if (folder / "DONE").exists() and check_finished(folder, record, outer):
         return folder  # finished: re-used as it is, nothing written
+    # to compute, the machine must have the GPU the settings ask for: else refused here
+    torch_device(getattr(settings, "device", DEFAULT_DEVICE))
     with run_lock(folder):
         remove_stale_tmp(folder)  # writes killed half-way (we hold the lock)
         if (folder / "DONE").exists():

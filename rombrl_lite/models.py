@@ -135,7 +135,7 @@ class MinMaxScaler:
         return z / self.factor()
 
     def copy(self) -> MinMaxScaler:
-        return MinMaxScaler.from_state_dict(self.state_dict())
+        return self.to(self.low.device)
 
     def state_dict(self) -> dict:
         return {"range": self.range, "low": self.low.clone(), "high": self.high.clone(),
@@ -145,7 +145,27 @@ class MinMaxScaler:
     def from_state_dict(cls, state: dict) -> MinMaxScaler:
         new = cls(state["low"].numel(), state["range"], tuple(state.get("ignore", ())))
         new.low, new.high = state["low"].clone(), state["high"].clone()
+        if new._keep is not None:
+            new._keep = new._keep.to(new.low.device)
         return new
+
+    def to(self, device: torch.device | str) -> MinMaxScaler:
+        """A copy whose bounds live on ``device``, with the factor (computed here by a CPU
+        scaler that has seen data, so a GPU copy never reads its bounds back to check them)."""
+        new = MinMaxScaler.from_state_dict({**self.state_dict(), "low": self.low.to(device),
+                                            "high": self.high.to(device)})
+        if self.low.device.type == "cpu" and self.fitted:
+            self.factor()
+        cached = getattr(self, "_factor", None)
+        if cached is not None and cached[0] is self.low and cached[1] is self.high:
+            new._factor = (new.low, new.high, cached[2].to(device, copy=True))
+        return new
+
+
+def _cpu_randn(like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """Standard normals shaped as ``like``, drawn on the CPU (by the CPU generator a CPU run
+    uses) and copied to ``like``'s device: a no-op copy on the CPU."""
+    return torch.randn(like.shape, generator=generator, dtype=like.dtype).to(like.device)
 
 
 class RowGroups(NamedTuple):
@@ -230,9 +250,16 @@ class SampledModels:
         return self.weights[0].dtype
 
     # ---- conversions -------------------------------------------------------------------------
-    def to(self, dtype: torch.dtype, out_major: bool = False) -> SampledModels:
+    @property
+    def device(self) -> torch.device:
+        return self.weights[0].device
+
+    def to(self, dtype: torch.dtype, out_major: bool = False,
+           device: torch.device | str | None = None) -> SampledModels:
         """A copy whose network weights are in ``dtype`` (e.g. torch.bfloat16 for faster
         rollouts); scaling, the residual and the returned predictions stay in float32.
+        ``device``: the copy's weights and scalers live there (the ``device`` setting;
+        default: where they are).
 
         ``out_major``: each weight [k, in, out] is stored as the transposed view of a
         contiguous [k, out, in] tensor. The weights are the same, and the products are up to
@@ -240,13 +267,16 @@ class SampledModels:
         rows per model (the TRPO batch: ~8) reads the weights 1.3-1.7x faster in that layout
         on CPU (``python -m benchmarks --only iteration``); with hundreds of rows per model
         (the policy scoring) it is no faster."""
+        device = self.device if device is None else torch.device(device)
+
         def convert(w: torch.Tensor) -> torch.Tensor:
-            w = w.to(dtype)
+            w = w.to(device, dtype)
             return w.transpose(1, 2).contiguous().transpose(1, 2) if out_major else w
 
         return SampledModels([convert(w) for w in self.weights],
-                             [b.to(dtype) for b in self.biases], self.log_q, self.activation,
-                             self.x_scaler, self.y_scaler, self.residual, self.output_clip)
+                             [b.to(device, dtype) for b in self.biases], self.log_q.to(device),
+                             self.activation, self.x_scaler.to(device),
+                             self.y_scaler.to(device), self.residual, self.output_clip)
 
     def subset(self, index: Sequence[int] | torch.Tensor) -> SampledModels:
         """The models ``index`` (e.g. ``range(5)``: the first five samples)."""
@@ -321,7 +351,7 @@ class SampledModels:
         y = self._finish(x, mlp_forward(self.weights, self.biases, xs, self.activation))
         if sample_noise:
             std = self.noise_std().to(y.dtype)[:, None, :]
-            y = y + std * torch.randn(y.shape, generator=generator, dtype=y.dtype)
+            y = y + std * _cpu_randn(y, generator)
         return y
 
     def mean_std(self, x: torch.Tensor, include_noise: bool = False
@@ -355,7 +385,7 @@ class SampledModels:
         counts = torch.bincount(idx, minlength=k)
         starts = torch.cumsum(counts, 0) - counts
         width = int(counts.max()) if idx.numel() else 0
-        slot = torch.arange(idx.numel()) - starts[sorted_idx]  # position inside its model's block
+        slot = torch.arange(idx.numel(), device=idx.device) - starts[sorted_idx]  # in its block
         dest = torch.empty_like(idx)
         dest[order] = sorted_idx * width + slot
         return RowGroups(dest, width)
@@ -381,7 +411,7 @@ class SampledModels:
         y = self._finish(x, out_block.view(-1, self.out_dim)[groups.dest])
         if sample_noise:
             std = self.noise_std().to(y.dtype)[model_index.long()]
-            y = y + std * torch.randn(y.shape, generator=generator, dtype=y.dtype)
+            y = y + std * _cpu_randn(y, generator)
         return y
 
     # ---- metrics -----------------------------------------------------------------------------

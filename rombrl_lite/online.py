@@ -94,7 +94,8 @@ class OnlinePotential:
         b, g, k = self.model.config.batch_size, self.model.generator, self.model.net.members
         old_rows = torch.randint(self.xs_old.shape[0], (k, b), generator=g)
         new_rows = torch.randint(self.xs_new.shape[0], (k, b), generator=g)
-        t = self.terms(old_rows, new_rows)
+        device = self.xs_old.device  # drawn on the CPU (as a CPU run), used where the data are
+        t = self.terms(old_rows.to(device), new_rows.to(device))
         n_old, n_new = self.xs_old.shape[0], self.xs_new.shape[0]
         return ((n_new * t["new"] + n_old * t["kl"] + t["prior"]) / self.num_data).sum()
 
@@ -128,7 +129,8 @@ def online_potential(model: StackedRegressor, x_old, y_old, x_new, y_new,
     xs, ys = model.widen_and_scale(torch.cat([x_old, x_new]), torch.cat([y_old, y_new]))
     old_loglik = (previous if isinstance(previous, torch.Tensor)
                   else data_log_likelihood(previous, x_old, y_old))
-    return OnlinePotential(model, xs[:n_old], ys[:n_old], xs[n_old:], ys[n_old:], old_loglik)
+    return OnlinePotential(model, xs[:n_old], ys[:n_old], xs[n_old:], ys[n_old:],
+                           old_loglik.to(xs.device))
 
 
 def fit_online(model: StackedRegressor, x_old, y_old, x_new, y_new,

@@ -173,7 +173,8 @@ class _GaussianPolicy(nn.Module):
     def _sample(self, mean: Tensor, deterministic: bool, generator: torch.Generator | None):
         if deterministic:
             return mean
-        noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        # drawn on the CPU (the generator's), then copied to a GPU policy's device (no-op on CPU)
+        noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype).to(mean.device)
         return mean + torch.exp(self.log_std) * noise
 
 
@@ -229,7 +230,7 @@ class GaussianLSTMPolicy(_GaussianPolicy):
             xavier_linear(self.head)
 
     def initial_state(self, batch_size: int) -> LSTMState:
-        zeros = torch.zeros(1, batch_size, self.hidden, dtype=self.head.weight.dtype)
+        zeros = self.head.weight.new_zeros(1, batch_size, self.hidden)
         return zeros, zeros.clone()
 
     @torch.no_grad()

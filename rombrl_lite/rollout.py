@@ -275,10 +275,10 @@ def simulate(models: SampledModels, policy: Policy, task: TaskSpec, start_states
         :class:`Simulation` ``(batch, model_index)``.
     """
     _check_sim(models, policy, task, start_states, horizon, root_sampling, exploration)
-    n, k = start_states.shape[0], len(models)
+    n, k, device = start_states.shape[0], len(models), start_states.device
     if root_sampling == "per_batch":
         chosen = int(torch.randint(k, (1,), generator=generator))
-        model_index = torch.full((n, horizon), chosen, dtype=torch.long)
+        model_index = torch.full((n, horizon), chosen, dtype=torch.long, device=device)
         # run the one model alone: predict() would pad the rows of all k models
         batch, kept, ended = _unroll(models.subset([chosen]), policy, task, start_states,
                                      torch.zeros_like(model_index), exploration, generator,
@@ -289,6 +289,7 @@ def simulate(models: SampledModels, policy: Policy, task: TaskSpec, start_states
     else:
         model_index = torch.stack([draw_models(k, n, balanced, generator)
                                    for _ in range(horizon)], 1)
+    model_index = model_index.to(device)  # drawn on the CPU (as a CPU run), used on the device
     batch, kept, ended = _unroll(models, policy, task, start_states, model_index, exploration,
                                  generator, sample_noise)
     return Simulation(batch, model_index[kept], ended)
@@ -317,7 +318,8 @@ def simulate_steps(models: SampledModels, policy: Policy, task: TaskSpec,
     waves, total, episodes = [], 0, 0
     while True:
         rows = torch.randint(start_pool.shape[0], (n,), generator=generator)
-        wave = simulate(models, policy, task, start_pool[rows], horizon, root_sampling,
+        wave = simulate(models, policy, task, start_pool[rows.to(start_pool.device)], horizon,
+                        root_sampling,
                         generator=generator, exploration="policy", balanced=balanced,
                         sample_noise=sample_noise)
         waves.append(wave)
@@ -354,10 +356,10 @@ def _unroll(models: SampledModels, policy: Policy, task: TaskSpec, start_states:
     deterministic = exploration == "deterministic"
     can_end = stop_at_done and task.done_fn is not never_done
     s = start_states.float()
-    prev = torch.zeros(n, policy.act_dim)
+    prev = s.new_zeros(n, policy.act_dim)
     state = policy.initial_state(n)
-    alive = torch.ones(n, dtype=torch.bool)
-    ended = torch.zeros(n, dtype=torch.bool)
+    alive = torch.ones(n, dtype=torch.bool, device=s.device)
+    ended = torch.zeros(n, dtype=torch.bool, device=s.device)
     obs, actions, rewards, next_obs, valid = [], [], [], [], []
     for t in range(horizon):
         a, state = policy.act(s, prev, state, deterministic=deterministic, generator=generator)
@@ -416,9 +418,11 @@ def model_returns(models: SampledModels, policy: Policy, task: TaskSpec,
     _check_sim(models, policy, task, start_states, horizon, "per_trajectory", "deterministic")
     k, n = len(models), start_states.shape[0]
     starts = start_states.repeat(k, 1)  # row i·n + j: start j ...
-    index = torch.arange(k).repeat_interleave(n)[:, None].expand(k * n, horizon)  # ... model i
+    index = torch.arange(k, device=starts.device).repeat_interleave(n)[:, None].expand(
+        k * n, horizon)  # ... model i
     batch, kept, _ = _unroll(models, policy, task, starts, index, "deterministic", None, False,
                              stop_at_done)
-    returns = torch.full((k * n,), float("nan"))  # NaN: the model diverged at the first step
+    # NaN: the model diverged at the first step
+    returns = torch.full((k * n,), float("nan"), device=starts.device)
     returns[kept] = batch.episode_returns().to(returns.dtype)
     return returns.view(k, n)

@@ -250,12 +250,14 @@ class SGHMC(Optimizer):
     def _noise(self, params: list[torch.Tensor], keys: list[int] | None) -> list[torch.Tensor]:
         """ξ for every element of the group: "torch": ONE ``normal_`` into a flat buffer, split
         in parameter order; "counter": :func:`counter_normal` per tensor, from its key."""
-        if keys is not None:
-            return [counter_normal(p.numel(), torch.tensor(k, dtype=torch.int32)).view_as(p)
+        if keys is not None:  # computed where the parameter lives (a pure function of the key)
+            return [counter_normal(p.numel(), torch.tensor(k, dtype=torch.int32,
+                                                           device=p.device)).view_as(p)
                     for p, k in zip(params, keys, strict=True)]
         sizes = [p.numel() for p in params]
-        flat = torch.empty(sum(sizes), dtype=params[0].dtype, device=params[0].device)
+        flat = torch.empty(sum(sizes), dtype=params[0].dtype)  # the CPU generator's draw ...
         flat.normal_(generator=self.generator)
+        flat = flat.to(params[0].device)  # ... copied to a GPU's parameters (a no-op on CPU)
         return [c.view_as(p) for c, p in zip(flat.split(sizes), params, strict=True)]
 
     def step_key(self) -> int:

@@ -124,7 +124,9 @@ class FusedSGHMC(SGHMC):
 
     def _step_group(self, group: dict, params: list[torch.Tensor]) -> None:
         large = sum(p.numel() for p in params) >= FUSE_MIN
-        kernels = _compiled() if self.fused and self.noise == "counter" and large else None
+        on_cpu = params[0].device.type == "cpu"  # CPU loops; a GPU takes the readable step
+        kernels = _compiled() if self.fused and self.noise == "counter" and large and on_cpu \
+            else None
         if kernels is None or not all(p.is_contiguous() for p in params):
             return super()._step_group(group, params)
         key_ints = tensor_keys(self.step_key(), len(params))

@@ -149,6 +149,14 @@ class Trajectories:
         return Trajectories(**{k: v.to(dtype) if v is not None and v.is_floating_point() else v
                                for k, v in cast.items()})
 
+    def cpu(self) -> Trajectories:
+        """The batch on the CPU: itself when it is there (a GPU's simulated batch goes to the
+        CPU's TRPO step so)."""
+        if self.obs.device.type == "cpu":
+            return self
+        return Trajectories(**{f.name: None if getattr(self, f.name) is None
+                               else getattr(self, f.name).cpu() for f in fields(self)})
+
     def flatten(self) -> dict[str, Tensor]:
         """The valid steps as flat ``[n_steps, ·]`` tensors (e.g. dynamics-model training data)."""
         out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "mask"}
