@@ -83,8 +83,10 @@ import numpy as np
 import torch
 
 from rombrl_lite import analysis, plotting, set_threads
+from rombrl_lite.algorithms import new_policy
 from rombrl_lite.bnn import BNN, BNNConfig
-from rombrl_lite.config import ExperimentConfig
+from rombrl_lite.config import ExperimentConfig, resolve
+from rombrl_lite.envs import get_task, make_env
 from rombrl_lite.envs.tasks import DIFF_DRIVE_GOALS
 from rombrl_lite.experiment import make_algorithm
 from rombrl_lite.online import online_potential
@@ -95,8 +97,8 @@ from rombrl_lite.plotting import (
     reference_points,
     save_figure,
 )
-from rombrl_lite.policy_paths import policy_paths, real_path
-from rombrl_lite.results import load_checkpoint, read_metrics, read_runs, write_csv
+from rombrl_lite.policy_paths import policy_paths, real_path, saturation
+from rombrl_lite.results import load_checkpoint, read_config, read_metrics, read_runs, write_csv
 from rombrl_lite.sweep import sweep
 from rombrl_lite.toy import toy_function
 from rombrl_lite.trpo import flat_grad
@@ -737,6 +739,43 @@ if paper_gs:
     plt.show()
 
 # %% [markdown]
+# **Where a run stalls.** A policy's Gaussian that lies beyond the action bounds has every
+# sample clipped to the same action, so the sampled returns no longer depend on it and TRPO's
+# likelihood-ratio gradient has nothing to follow. For every finished paper-profile run whose
+# final checkpoint is committed, the deterministic policy's real episode says how often some
+# action's mean lies more than 2 standard deviations beyond a bound
+# (`rombrl_lite.policy_paths.saturation`), and how far it goes (the bounds are ±1).
+
+# %%
+if paper_gs:
+    saturated = []
+    for update in UPDATES:
+        for stage, task_name in (("source", "diff_drive"), ("target", "diff_drive_switched")):
+            for method in methods:
+                base = Path(results_dir) / f"transfer-paper-{update}" / task_name
+                for folder in sorted((base / key(method, update)).glob("seed*")):
+                    if not ((folder / "DONE").exists() and (folder / "checkpoint.pt").exists()):
+                        continue
+                    run_cfg = ExperimentConfig.from_dict(read_config(folder)["config"])
+                    policy_cfg = resolve(run_cfg).policy
+                    policy = new_policy(policy_cfg.kind, get_task(task_name), 0,
+                                        **policy_cfg.kwargs())
+                    policy.load_state_dict(
+                        load_checkpoint(folder / "checkpoint.pt")["algorithm"]["policy"])
+                    frac, top = saturation(make_env(task_name), policy, run_cfg.budget.horizon)
+                    final = read_metrics(folder / "metrics.csv")[-1]["eval_return_mean"]
+                    saturated.append({"method": method, "update": update, "stage": stage,
+                                      "seed": run_cfg.seed, "final_return": final,
+                                      "saturated_steps": frac, "max_abs_mean": top})
+    write_csv(Path(out_dir) / "05_goal_switching_paper_policies.csv", saturated)
+    print(f"{'method':>9} {'update':>8} {'stage':>6} {'seed':>4} | {'final return':>12} "
+          f"{'steps beyond':>12} {'max |mean|':>10}")
+    for r in saturated:
+        print(f"{r['method']:>9} {r['update']:>8} {r['stage']:>6} {r['seed']:>4} | "
+              f"{r['final_return']:>12.0f} {r['saturated_steps']:>12.0%} "
+              f"{r['max_abs_mean']:>10.2f}")
+
+# %% [markdown]
 # **What to notice.** Each panel is one method: its paper-profile runs (solid online, dashed
 # offline, mean ± std over the finished seeds) against quick's means in grey and the authors'
 # points. The paper profile runs 15 iterations where quick runs 8, so its curves go about twice
@@ -747,6 +786,20 @@ if paper_gs:
 # the switch, while the offline run climbs to about −870 and stays there for the 15 iterations,
 # as if its refitted posterior had settled on the source's data. One seed is an anecdote: the
 # verdict waits for the others.
+#
+# The table above it says where the flat curves come from. The MLP policies (BNN+MLP and
+# ME-TRPO) end their source runs saturated: at 95-100 % of the steps a wheel's mean lies beyond
+# 1 + 2σ, up to 5-8 where the bound is 1, so they drive as bang-bang controllers. Both ME-TRPO
+# sources of seed 0 sat at one such controller (−1 342, every iteration) for all 15 iterations,
+# and the BNN+MLP sources for their first 5-6. The LSTM policies' means stay within about 3.5
+# (a few % of the steps beyond). A target starts from a fresh policy, which is why every
+# BNN+MLP and ME-TRPO transfer climbs within two iterations while its source did not: for these
+# two methods the comparison measures a fresh search on the source's data more than a
+# posterior carried over. Their targets end saturated too (70-76 % of the steps), at a
+# controller that reaches the new goal: saturation does not make a policy bad, it keeps it
+# where it is. And a stalled run need not be saturated: offline BNN+LSTM seed 1's target stays
+# at −1 421 for its 15 iterations with its means within 1.2 (its models agree with the real
+# return, −1 392 to −1 416; the search finds nothing better on them).
 
 # %% [markdown]
 # ## Exercises

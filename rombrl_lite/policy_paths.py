@@ -5,7 +5,9 @@ right where the new policy drives the robot, a region the source task's data may
 reached. :func:`policy_paths` runs the deterministic policy once on the real environment and
 once in each of the k sampled models (root sampling: one model per trajectory, each model
 once), from the same start state, so the two can be drawn over each other (notebook 05's
-goal-switching picture).
+goal-switching picture). :func:`saturation` measures, on the same real episode, how far the
+policy's Gaussian lies beyond the action bounds, where every sample is clipped alike and the
+policy gradient has nothing to follow.
 """
 
 from __future__ import annotations
@@ -72,3 +74,24 @@ def policy_paths(env: gym.Env, models: SampledModels, policy: Policy, task: Task
     predicted_returns[order] = sim.batch.episode_returns()
     return Paths(real=real, predicted=predicted, real_return=real_return,
                  predicted_returns=predicted_returns)
+
+
+@torch.no_grad()
+def saturation(env: gym.Env, policy: Policy, horizon: int, seed: int = 0,
+               margin: float = 2.0) -> tuple[float, float]:
+    """The deterministic ``policy``'s real episode on ``env`` (reset with ``seed``): the
+    fraction of its steps at which some action's mean lies more than ``margin`` standard
+    deviations beyond the env's action bounds, and the largest |mean| of the episode.
+
+    At such a step (margin 2) more than 97.7 % of the policy's samples of that action are
+    clipped to the same bound, so the sampled returns hardly depend on it and the likelihood-
+    ratio gradient of TRPO carries almost no signal for it: a policy whose mean has run far
+    beyond a bound stays there (a bang-bang controller that no longer learns)."""
+    batch = collect(env, policy, horizon, n_episodes=1, exploration="deterministic", seed=seed)
+    mean, log_std = policy.distribution(batch.obs, batch.prev_actions)
+    mean = mean[batch.mask]  # [steps, act]: what the policy asked for, before the clip
+    low = torch.as_tensor(env.action_space.low, dtype=mean.dtype)
+    high = torch.as_tensor(env.action_space.high, dtype=mean.dtype)
+    room = margin * log_std.exp()
+    beyond = (mean < low - room) | (mean > high + room)
+    return float(beyond.any(-1).float().mean()), float(mean.abs().max())

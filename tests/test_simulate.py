@@ -333,6 +333,27 @@ def test_policy_paths_real_episode_is_the_envs_own_and_each_model_predicts_its_o
     assert bool(torch.isfinite(paths.predicted_returns).all())
 
 
+@pytest.mark.parametrize("kind", ["mlp", "lstm"])
+@pytest.mark.parametrize(("bias", "frac"), [(0.0, 0.0), (2.9, 0.0), (3.1, 1.0), (-5.0, 1.0)])
+def test_saturation_counts_the_steps_whose_mean_lies_beyond_margin_sigmas_of_a_bound(
+        kind, bias, frac):
+    """Known answers: a policy whose mean is the constant ``bias`` on one wheel (the output
+    layer's weights zero), sigma = 1, bounds [-1, 1]: beyond 1 + 2 sigma = 3 at every step or
+    at none; the largest |mean| is |bias|."""
+    from rombrl_lite.envs import make_env
+    from rombrl_lite.policies import make_policy
+    from rombrl_lite.policy_paths import saturation
+
+    task = get_task("diff_drive")
+    policy = make_policy(kind, task.obs_dim, task.act_dim)
+    last = policy.mean_net[-1] if kind == "mlp" else policy.head
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([bias, 0.0]))
+    got, top = saturation(make_env("diff_drive", horizon=9), policy, 9)
+    assert got == frac and top == pytest.approx(abs(bias))
+
+
 def _falling_ant():
     """Ant (T = 8) on four constant models whose torso rises 0.125 (i + 1) per step from 0.5:
     done after 5, 3, 2, 2 steps on models 0-3 (test_done_masks_later_steps_known_lengths)."""
