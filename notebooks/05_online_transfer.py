@@ -781,11 +781,13 @@ if paper_gs:
 # points. The paper profile runs 15 iterations where quick runs 8, so its curves go about twice
 # as far. The lines above the figure say how many seeds each update has finished; until every
 # update of a method has at least two, the claim is not judged for it, and the campaign is not
-# complete until each has five. The first pair to finish (BNN+LSTM, seed 0, 2026-12-23) looks
-# like the paper's claim and unlike quick: the online run is at about −650 one iteration after
-# the switch, while the offline run climbs to about −870 and stays there for the 15 iterations,
-# as if its refitted posterior had settled on the source's data. One seed is an anecdote: the
-# verdict waits for the others.
+# complete until each has five. The first pair to finish (BNN+LSTM, seed 0, 2026-12-23) looked
+# like the paper's claim and unlike quick: the online run at about −650 one iteration after the
+# switch, the offline run stuck near −840 for the 15 iterations. Its second seed does not: the
+# online run hovers at −1 025 to −1 338 and the offline one at −1 421, and by the rule neither
+# update's runs reach the authors' online level (−609) within 15 iterations (online seed 0
+# comes closest, −627), so the claim is **not shown** for BNN+LSTM on two seeds; seeds 2-4 can
+# still change that.
 #
 # The table above it says where the flat curves come from. The MLP policies (BNN+MLP and
 # ME-TRPO) end their source runs saturated: at 95-100 % of the steps a wheel's mean lies beyond
@@ -799,7 +801,8 @@ if paper_gs:
 # controller that reaches the new goal: saturation does not make a policy bad, it keeps it
 # where it is. And a stalled run need not be saturated: offline BNN+LSTM seed 1's target stays
 # at −1 421 for its 15 iterations with its means within 1.2 (its models agree with the real
-# return, −1 392 to −1 416; the search finds nothing better on them).
+# return, −1 392 to −1 416; the search finds nothing better on them), while online BNN+LSTM
+# seed 1's target, also stalled, ends beyond the bounds at 61 % of its steps.
 
 # %% [markdown]
 # ## Exercises
