@@ -384,6 +384,9 @@ def _provenance(repo: Path) -> tuple[dict, bytes | None]:
         "threads": torch.get_num_threads(),
         "cpu": {"model": _cpu_model(), "capability": torch.backends.cpu.get_cpu_capability(),
                 "bf16": cpu_has_bf16()},
+        # the CUDA GPUs torch sees (a run with device=cuda ran on the first, or the one named)
+        "gpus": [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())]
+        if torch.cuda.is_available() else [],
     }
     if diff:
         doc["git_diff_sha256"] = hashlib.sha256(diff).hexdigest()

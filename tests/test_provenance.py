@@ -66,6 +66,8 @@ def test_provenance_records_the_cpu():
     assert cpu["capability"] == torch.backends.cpu.get_cpu_capability()
     assert cpu["bf16"] is cpu_has_bf16()
     assert cpu["model"] is None or (isinstance(cpu["model"], str) and cpu["model"])
+    gpus = provenance()["gpus"]  # the GPUs a device=cuda run could have used: none here
+    assert gpus == [torch.cuda.get_device_name(i) for i in range(torch.cuda.device_count())]
 
 
 @pytest.fixture
