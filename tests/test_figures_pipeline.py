@@ -174,7 +174,9 @@ def test_ctrl_c_during_figures_says_one_line_and_removes_its_build_folder(tmp_pa
         seen.append(line)
         if "01_toy_regression.py at profile" in line:
             break
-    time.sleep(3)  # into its cells (the smoke run takes 10 s and more)
+    # into its kernel's start or first cells: the smoke run ends 4-6 s after that line on this
+    # project's VMs, and a 3 s wait once lost the race (the command ended before the signal)
+    time.sleep(1)
     os.killpg(run.pid, signal.SIGINT)
     out, err = run.communicate(timeout=120)
     out = "".join(seen) + out
