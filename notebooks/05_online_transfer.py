@@ -790,14 +790,15 @@ if paper_gs:
 # still change that.
 #
 # The table above it says where the flat curves come from. The MLP policies (BNN+MLP and
-# ME-TRPO) end their source runs saturated: at 95-100 % of the steps a wheel's mean lies beyond
+# ME-TRPO) end their source runs saturated: at 68-100 % of the steps a wheel's mean lies beyond
 # 1 + 2σ, up to 5-8 where the bound is 1, so they drive as bang-bang controllers. Both ME-TRPO
 # sources of seed 0 sat at one such controller (−1 342, every iteration) for all 15 iterations,
-# and the BNN+MLP sources for their first 5-6. The LSTM policies' means stay within about 3.5
-# (a few % of the steps beyond). A target starts from a fresh policy, which is why every
-# BNN+MLP and ME-TRPO transfer climbs within two iterations while its source did not: for these
-# two methods the comparison measures a fresh search on the source's data more than a
-# posterior carried over. Their targets end saturated too (70-76 % of the steps), at a
+# and the BNN+MLP sources of seed 0 for their first 5-6; seed 1's MLP sources found a better one
+# (−599 to −603). The LSTM policies' means stay within about 3.5 (a few % of the steps beyond).
+# A target starts from a fresh policy, which is why every BNN+MLP and ME-TRPO transfer climbs
+# within two iterations even where its source did not: for these two methods the comparison
+# measures a fresh search on the source's data more than a posterior carried over. Their
+# targets end saturated too (70-76 % of the steps), at a
 # controller that reaches the new goal: saturation does not make a policy bad, it keeps it
 # where it is. And a stalled run need not be saturated: offline BNN+LSTM seed 1's target stays
 # at −1 421 for its 15 iterations with its means within 1.2 (its models agree with the real
