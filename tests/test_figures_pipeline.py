@@ -10,8 +10,8 @@ Ctrl-C, lost kernel messages and bad seeds.
   that sits idle without replying is an error naming the cell, not a wait for ever.
 * Every notebook's setup cell refuses bad ``seeds`` (as papermill's ``-p``/``-y`` give them).
 
-Tiny stand-in notebooks keep most tests to a few seconds; the Ctrl-C test runs the real
-notebook 01 through the command line.
+Tiny stand-in notebooks keep the tests to a few seconds; the Ctrl-C test runs one through the
+command line.
 """
 
 import contextlib
@@ -159,34 +159,41 @@ time.sleep(120)
 
 
 # ---- Ctrl-C --------------------------------------------------------------------------------------
-@pytest.mark.notebook
 def test_ctrl_c_during_figures_says_one_line_and_removes_its_build_folder(tmp_path):
-    """SIGINT to the command's process group (what Ctrl-C in a terminal does) while notebook 01
-    runs: exit 130, one line naming the notebook, no build folder left, the old figure kept."""
-    figures = old_figures(tmp_path / "fig", "01_toy_regression.png")
+    """SIGINT to the command's process group (what Ctrl-C in a terminal does) while a notebook's
+    cell runs: exit 130, one line naming the notebook, no build folder left, the old figure kept.
+    The command line's own code path (``rombrl-lite figures``) on a stand-in notebook whose cell
+    says when it has started, so the signal lands inside the cell, not at a guessed moment."""
+    reached = tmp_path / "reached"
+    source = tiny(tmp_path, SAVE.format(name="01_tiny.png"), f'''# %%
+import time
+
+Path({str(reached)!r}).write_text("running")
+time.sleep(120)
+''')
+    figures = old_figures(tmp_path / "fig", "01_tiny.png")
+    code = ("import sys\nfrom pathlib import Path\nimport rombrl_lite.figures as f\n"
+            "f.NOTEBOOKS = Path(sys.argv[1])  # the stand-in's folder\n"
+            "from rombrl_lite.cli import main\nraise SystemExit(main(sys.argv[2:]))")
     run = subprocess.Popen(
-        [sys.executable, "-m", "rombrl_lite", "figures", "--profile", "smoke", "--only", "01",
-         "--no-progress", "--figures-dir", str(figures), "--results-dir", str(tmp_path / "res")],
+        [sys.executable, "-c", code, str(source.parent), "figures", "--profile", "smoke",
+         "--only", "01", "--no-progress", "--figures-dir", str(figures), "--results-dir",
+         str(tmp_path / "res")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         env={**os.environ, "MPLBACKEND": "Agg"})
-    seen = []
-    for line in run.stdout:
-        seen.append(line)
-        if "01_toy_regression.py at profile" in line:
-            break
-    # into its kernel's start or first cells: the smoke run ends 4-6 s after that line on this
-    # project's VMs, and a 3 s wait once lost the race (the command ended before the signal)
-    time.sleep(1)
+    deadline = time.monotonic() + 120
+    while not reached.exists():
+        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+        time.sleep(0.1)
     os.killpg(run.pid, signal.SIGINT)
     out, err = run.communicate(timeout=120)
-    out = "".join(seen) + out
     assert run.returncode == 130, err
     assert len(err.strip().splitlines()) == 1, err
-    assert err.startswith("rombrl-lite figures: interrupted in 01_toy_regression.py"), err
+    assert err.startswith("rombrl-lite figures: interrupted in 01_tiny.py"), err
     assert "resumes from its last checkpoint" not in err
     build = re.search(r"building in (\S+)", out).group(1)
     assert not os.path.exists(build), "the interrupted run left its build folder"
-    assert contents(figures) == {"01_toy_regression.png": "old"}
+    assert contents(figures) == {"01_tiny.png": "old"}
 
 
 # ---- the kernel: IPC and the watchdog -----------------------------------------------------------
