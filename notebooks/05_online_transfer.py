@@ -787,7 +787,11 @@ if paper_gs:
 # online run hovers at −1 025 to −1 338 and the offline one at −1 421, and by the rule neither
 # update's runs reach the authors' online level (−609) within 15 iterations (online seed 0
 # comes closest, −627), so the claim is **not shown** for BNN+LSTM on two seeds; seeds 2-4 can
-# still change that.
+# still change that. Nor for BNN+MLP and ME-TRPO on two seeds, where both updates reach the
+# authors' online level at iteration 1 to 5 after the switch (counted from 0; mean, offline against
+# online: BNN+MLP 2.0 and 1.0, saved +1.0 ± 1.0; ME-TRPO 2.5 and 3.5, −1.0 ± 1.6), while the
+# authors' offline runs need 9-14: at the paper's scale, as at quick, the offline update is not
+# the slow one here.
 #
 # The table above it says where the flat curves come from. The MLP policies (BNN+MLP and
 # ME-TRPO) end their source runs saturated: at 68-100 % of the steps a wheel's mean lies beyond
