@@ -172,7 +172,10 @@ Path({str(reached)!r}).write_text("running")
 time.sleep(120)
 ''')
     figures = old_figures(tmp_path / "fig", "01_tiny.png")
-    code = ("import sys\nfrom pathlib import Path\nimport rombrl_lite.figures as f\n"
+    # Ctrl-C as a terminal's foreground command gets it: a test run in the background (as
+    # `.ci/run` started with `&`) hands its children SIGINT ignored, and Python keeps that
+    code = ("import signal, sys\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+            "from pathlib import Path\nimport rombrl_lite.figures as f\n"
             "f.NOTEBOOKS = Path(sys.argv[1])  # the stand-in's folder\n"
             "from rombrl_lite.cli import main\nraise SystemExit(main(sys.argv[2:]))")
     run = subprocess.Popen(
