@@ -56,6 +56,21 @@ def tiny(tmp_path: Path, *cells: str) -> Path:
     return source
 
 
+def sleeping_cell(reached: Path, text: str, imports: str = "") -> str:
+    """A cell that writes ``text`` (an f-string's inside, evaluated in the kernel) to
+    ``reached`` and then computes on for two minutes: a notebook known to be mid-cell."""
+    return (f"# %%\nimport os, time\n{imports}\n"
+            f"Path({str(reached)!r}).write_text(f\"{text}\")\ntime.sleep(120)\n")
+
+
+def wait_until_reached(reached: Path, run: subprocess.Popen) -> None:
+    """Wait (at most two minutes) for a :func:`sleeping_cell` to start in ``run``."""
+    deadline = time.monotonic() + 120
+    while not (reached.exists() and reached.read_text()):
+        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+        time.sleep(0.1)
+
+
 def old_figures(folder: Path, *names: str) -> Path:
     folder.mkdir()
     for name in names:
@@ -127,14 +142,9 @@ def test_the_pair_names_the_figures_folder_not_the_staging_one(tmp_path):
 def test_a_figures_run_killed_mid_notebook_leaves_its_old_figures(tmp_path):
     """SIGKILL of a ``figures`` run after its notebook saved a figure, while it computes on."""
     reached = tmp_path / "reached"
-    source = tiny(tmp_path, SAVE.format(name="a.png"), f'''# %%
-import os, time
-
-from ipykernel import get_connection_file
-
-Path({str(reached)!r}).write_text(f"{{os.getpid()}} {{get_connection_file()}}")
-time.sleep(120)
-''')
+    source = tiny(tmp_path, SAVE.format(name="a.png"),
+                  sleeping_cell(reached, "{os.getpid()} {get_connection_file()}",
+                                "\nfrom ipykernel import get_connection_file\n"))
     figures = old_figures(tmp_path / "fig", "a.png")
     code = ("import sys\nfrom pathlib import Path\n"
             "from rombrl_lite.figures import regenerate_figures\n"
@@ -143,10 +153,7 @@ time.sleep(120)
     run = subprocess.Popen([sys.executable, "-c", code, str(figures), str(tmp_path / "res"),
                             str(source.parent), str(tmp_path / "build")],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (reached.exists() and reached.read_text()):
-        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
-        time.sleep(0.2)
+    wait_until_reached(reached, run)
     run.kill()
     run.communicate()
     pid, connection = reached.read_text().split(" ", 1)
@@ -165,12 +172,7 @@ def test_ctrl_c_during_figures_says_one_line_and_removes_its_build_folder(tmp_pa
     The command line's own code path (``rombrl-lite figures``) on a stand-in notebook whose cell
     says when it has started, so the signal lands inside the cell, not at a guessed moment."""
     reached = tmp_path / "reached"
-    source = tiny(tmp_path, SAVE.format(name="01_tiny.png"), f'''# %%
-import time
-
-Path({str(reached)!r}).write_text("running")
-time.sleep(120)
-''')
+    source = tiny(tmp_path, SAVE.format(name="01_tiny.png"), sleeping_cell(reached, "running"))
     figures = old_figures(tmp_path / "fig", "01_tiny.png")
     # Ctrl-C as a terminal's foreground command gets it: a test run in the background (as
     # `.ci/run` started with `&`) hands its children SIGINT ignored, and Python keeps that
@@ -184,10 +186,7 @@ time.sleep(120)
          str(tmp_path / "res")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         env={**os.environ, "MPLBACKEND": "Agg"})
-    deadline = time.monotonic() + 120
-    while not reached.exists():
-        assert run.poll() is None and time.monotonic() < deadline, run.communicate()
-        time.sleep(0.1)
+    wait_until_reached(reached, run)
     os.killpg(run.pid, signal.SIGINT)
     out, err = run.communicate(timeout=120)
     assert run.returncode == 130, err
