@@ -1,9 +1,9 @@
 """Model-free baselines on the real environment (docs/method.md §2: "TRPO" and "PPO").
 
-* ``trpo``: on-policy TRPO with this package's own pieces, :func:`trpo_on_real_env` (collect
+* ``trpo``: on-policy TRPO with this package's own pieces, :class:`TRPOLearner` (collect
   whole episodes sampling the policy's Gaussian, then one :func:`~rombrl_lite.trpo.update`).
-  The same step serves ``rombrl-lite run --method trpo`` (:class:`ModelFreeTRPO`) and notebook
-  03 (:func:`train_trpo`).
+  The same iteration serves ``rombrl-lite run --method trpo`` (:class:`ModelFreeTRPO`) and
+  notebook 03 (:func:`train_trpo`).
 * ``ppo``: stable-baselines3 PPO, one ``learn(budget.transitions)`` per iteration.
 
 Both log the two returns the literature mixes up: ``train_return_mean``, the mean return of the
@@ -26,13 +26,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .algorithms import COLLECT, POLICY, RealEnvMethod, Timer, new_policy
+from .algorithms import COLLECT, EVAL, POLICY, RealEnvMethod, Timer, new_policy
 from .checks import check_int, is_number
 from .envs import EnvOptions, make_env
 from .policies import Policy, PolicyConfig
 from .results import metrics_row
 from .rollout import collect, evaluate
-from .trajectories import Trajectories
 from .trpo import LinearFeatureBaseline, TRPOConfig, update
 
 if TYPE_CHECKING:  # type names only: config.py imports this module
@@ -74,54 +73,80 @@ class ModelFreeSettings:
     env: EnvOptions = field(default_factory=EnvOptions)
 
 
-def trpo_on_real_env(envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
-                     min_steps: int, cfg: TRPOConfig, seed: int,
-                     baseline: LinearFeatureBaseline | None = None) -> tuple[Trajectories, dict]:
-    """One iteration of model-free TRPO: >= ``min_steps`` real steps of whole episodes sampling
-    the policy's Gaussian (the stored actions are the raw samples TRPO's ratio needs), then one
-    TRPO step on them (``baseline``: the run's, see ``TRPOConfig.baseline_fit``). Returns the
-    batch and the update's diagnostics."""
-    batch = collect(envs, policy, horizon, min_steps=min_steps, exploration="policy", seed=seed)
-    return batch, update(policy, batch, cfg, baseline)
+class TRPOLearner:
+    """Model-free TRPO between iterations: the policy, the run's value baseline (one kept across
+    batches when ``cfg.baseline_fit`` is "previous_batch", see
+    :meth:`~rombrl_lite.trpo.LinearFeatureBaseline.for_run`) and the real steps taken so far.
+
+    :meth:`iterate` is one iteration, the loop body of both model-free TRPO drivers (the run
+    driver's checkpointed loop through :class:`ModelFreeTRPO`, and notebook 03's through
+    :func:`train_trpo`): >= ``min_steps`` real steps of whole episodes sampling the policy's
+    Gaussian (the stored actions are the raw samples TRPO's ratio needs), one
+    :func:`~rombrl_lite.trpo.update` on them, then the mean policy on ``eval_episodes`` real
+    episodes (0: none)."""
+
+    def __init__(self, envs: gym.Env | Sequence[gym.Env], policy: Policy, horizon: int,
+                 min_steps: int, cfg: TRPOConfig, eval_episodes: int) -> None:
+        self.envs, self.policy, self.horizon, self.min_steps = envs, policy, horizon, min_steps
+        self.cfg, self.eval_episodes = cfg, eval_episodes
+        self.baseline = LinearFeatureBaseline.for_run(cfg)
+        self.train_steps = self.eval_steps = 0
+
+    def iterate(self, collect_seed: int, eval_seed: int, timer: Timer | None = None
+                ) -> dict[str, Any]:
+        """One iteration; returns the training batch's return mean and (population) std, the
+        update's diagnostics and the evaluation's statistics
+        (:func:`~rombrl_lite.rollout.evaluate`)."""
+        timer = Timer() if timer is None else timer
+        with timer("trpo"):
+            batch = collect(self.envs, self.policy, self.horizon, min_steps=self.min_steps,
+                            exploration="policy", seed=collect_seed)
+            diagnostics = update(self.policy, batch, self.cfg, self.baseline)
+        self.train_steps += batch.n_steps
+        returns = batch.episode_returns().numpy()
+        row = {"train_return_mean": float(returns.mean()),
+               "train_return_std": float(returns.std()), **diagnostics}
+        if self.eval_episodes:
+            with timer("eval"):
+                stats = evaluate(self.envs, self.policy, self.horizon, self.eval_episodes,
+                                 seed=eval_seed)
+            self.eval_steps += stats.pop("steps")
+            row |= stats
+        return row
 
 
 def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
                steps_per_iter: int, horizon: int, cfg: TRPOConfig | None = None, seed: int = 0,
                progress: bool = True, n_envs: int = 8, eval_episodes: int = 5,
                count_eval_steps: bool = False) -> list[dict]:
-    """Model-free TRPO for notebook 03: ``iterations`` times :func:`trpo_on_real_env` on
-    ``n_envs`` environments in lockstep, then the mean policy on ``eval_episodes`` fresh episodes
-    (0: skip).
+    """Model-free TRPO for notebook 03: ``iterations`` times :meth:`TRPOLearner.iterate` on
+    ``n_envs`` environments in lockstep (any gymnasium env, no run folder), the evaluation on
+    ``eval_episodes`` fresh episodes (0: skip).
 
     Returns one row per iteration: ``iteration``, ``real_steps`` (cumulative training steps, plus
     the evaluation steps when ``count_eval_steps``), ``eval_steps`` (cumulative evaluation
     steps), ``train_return_mean/std`` (the sampled batch, rllab's AverageReturn),
     ``eval_return_mean/std``, the :func:`~rombrl_lite.trpo.update` diagnostics and ``wall_s``.
-    (``rombrl-lite run --method trpo`` runs the same step on one environment and counts its
+    (``rombrl-lite run --method trpo`` runs the same iteration on one environment and counts its
     evaluation steps, like every method of the sweeps.)
     """
     for name, value in (("iterations", iterations), ("steps_per_iter", steps_per_iter),
                         ("horizon", horizon), ("n_envs", n_envs)):
         check_int(name, value, where="train_trpo: ")
     check_int("eval_episodes", eval_episodes, low=0, where="train_trpo: ")
-    cfg = TRPOConfig() if cfg is None else cfg
     envs = [env_fn() for _ in range(n_envs)]
+    learner = TRPOLearner(envs, policy, horizon, steps_per_iter,
+                          TRPOConfig() if cfg is None else cfg, eval_episodes)
     seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(iterations, 2)).tolist()
-    rows, train_steps, eval_steps, start = [], 0, 0, time.perf_counter()
+    kept = ("train_return_mean", "train_return_std", "eval_return_mean", "eval_return_std")
+    rows, start = [], time.perf_counter()
     for it in tqdm(range(iterations), disable=not progress, desc="TRPO"):
-        batch, diag = trpo_on_real_env(envs, policy, horizon, steps_per_iter, cfg, seeds[it][0])
-        train_steps += batch.n_steps
-        returns = batch.episode_returns().numpy()
-        row = {"iteration": it, "real_steps": train_steps,
-               "train_return_mean": float(returns.mean()), "train_return_std": float(returns.std())}
-        if eval_episodes:
-            ev = evaluate(envs, policy, horizon, eval_episodes, seed=seeds[it][1])
-            eval_steps += ev["steps"]
-            row |= {k: ev[k] for k in ("eval_return_mean", "eval_return_std")}
-        row["eval_steps"] = eval_steps
-        if count_eval_steps:
-            row["real_steps"] = train_steps + eval_steps
-        rows.append(row | diag | {"wall_s": time.perf_counter() - start})
+        row = learner.iterate(*seeds[it])
+        real = learner.train_steps + (learner.eval_steps if count_eval_steps else 0)
+        rows.append({"iteration": it, "real_steps": real}
+                    | {k: row[k] for k in kept if k in row} | {"eval_steps": learner.eval_steps}
+                    | {k: row[k] for k in row if k not in kept and not k.startswith("eval_")}
+                    | {"wall_s": time.perf_counter() - start})
     for env in envs:
         env.close()
     return rows
@@ -131,8 +156,9 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
 # the sweeps' model-free methods
 # ---------------------------------------------------------------------------------------------
 class ModelFreeTRPO(RealEnvMethod):
-    """On-policy TRPO on the real env: per iteration :func:`trpo_on_real_env` on >=
-    ``budget.transitions`` real steps, then the evaluation (counted in ``real_steps``)."""
+    """On-policy TRPO on the real env: per iteration :meth:`TRPOLearner.iterate` on >=
+    ``budget.transitions`` real steps, the evaluation from fixed start states (its steps counted
+    in ``real_steps``)."""
 
     settings: ModelFreeSettings
 
@@ -141,33 +167,41 @@ class ModelFreeTRPO(RealEnvMethod):
         super().__init__(cfg, settings, progress)
         self.policy = new_policy("mlp", self.task, self.seed_for(POLICY),
                                  **self.settings.policy.kwargs())
-        self.baseline = LinearFeatureBaseline.for_run(self.settings.trpo)
+        self.learner = TRPOLearner(self.env, self.policy, cfg.budget.horizon,
+                                   cfg.budget.transitions, self.settings.trpo, cfg.eval_episodes)
 
     def iterate(self) -> dict[str, Any]:
         timer = Timer()
-        with timer("trpo"):
-            batch, _ = trpo_on_real_env(self.env, self.policy, self.cfg.budget.horizon,
-                                        self.cfg.budget.transitions, self.settings.trpo,
-                                        self.seed_for(COLLECT, self.iteration), self.baseline)
-        self.real_steps += batch.n_steps
-        self.train_transitions += batch.n_steps
-        with timer("eval"):
-            evaluation = self.evaluate(self.policy)
+        row = self.learner.iterate(self.seed_for(COLLECT, self.iteration), self.seed_for(EVAL),
+                                   timer)
+        self._count()
         self.iteration += 1
         return metrics_row(train_transitions=self.train_transitions, real_steps=self.real_steps,
-                           policy_iters=1, train_return_mean=float(batch.episode_returns().mean()),
-                           **evaluation, **timer.seconds)
+                           policy_iters=1, **{k: v for k, v in row.items() if k in _EVAL_ROW},
+                           **timer.seconds)
+
+    def _count(self) -> None:
+        self.train_transitions = self.learner.train_steps
+        self.real_steps = self.learner.train_steps + self.learner.eval_steps
 
     def state_dict(self) -> dict[str, Any]:
+        baseline = self.learner.baseline
         return {**self.counters(),
                 "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
-                **({} if self.baseline is None else {"baseline": self.baseline.state_dict()})}
+                **({} if baseline is None else {"baseline": baseline.state_dict()})}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)
+        self.learner.train_steps = self.train_transitions
+        self.learner.eval_steps = self.real_steps - self.train_transitions
         self.policy.load_state_dict(state["policy"])
-        if self.baseline is not None:
-            self.baseline.load_state_dict(state["baseline"])
+        if self.learner.baseline is not None:
+            self.learner.baseline.load_state_dict(state["baseline"])
+
+
+#: What a model-free TRPO run's metrics row keeps of an iteration's statistics.
+_EVAL_ROW = ("train_return_mean", "eval_return_mean", "eval_return_std", "eval_len_mean",
+             "eval_done_frac")
 
 
 class _SB3Actor:

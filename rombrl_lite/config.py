@@ -1,32 +1,16 @@
-"""A run's settings as data: the run, its budget, the task table, the profiles, and
-:func:`resolve`, which builds the run's settings tree once (recorded in its config.json).
+"""A run's settings as data: the run (:class:`ExperimentConfig`), its :class:`Budget`, the
+paper's task table (:data:`TASK_ROWS`), the profiles (:data:`PROFILE_CHANGES`) and :func:`resolve`,
+which builds the run's settings tree once (config.json records it).
 
-A run is an :class:`ExperimentConfig` (task, method, profile, seed, budget, ``options``). Its
-settings are ONE tree of frozen dataclasses, each declared beside the code it configures, each
-field's docstring giving its meaning and paper value (the defaults are the paper's):
-
-* model-based methods: :class:`~rombrl_lite.algorithms.ModelBasedSettings` (the outer loop's own
-  fields) with ``dynamics`` (:class:`~rombrl_lite.bnn.BNNConfig` or
-  :class:`~rombrl_lite.ensemble.EnsembleConfig`), ``policy``
-  (:class:`~rombrl_lite.policies.PolicyConfig`), ``trpo`` (:class:`~rombrl_lite.trpo.TRPOConfig`)
-  and ``env`` (:class:`~rombrl_lite.envs.EnvOptions`);
-* model-free methods: :class:`~rombrl_lite.baselines.ModelFreeSettings` with ``policy``, ``trpo``
-  or ``ppo`` (:class:`~rombrl_lite.baselines.PPOConfig`) and ``env``.
-
-:func:`resolve` layers, in this order: the field defaults, the method's choice of Fisher product,
-the task's row of :data:`TASK_ROWS`, the profile's changes (:data:`PROFILE_CHANGES`), then the
-user's options. An option is a field's dotted path from the root of the tree
-(``dynamics.sghmc_lr``, ``policy.init_std``, ``sim_refill``) or, where one field of the method's
-tree has that name, the name alone (``sghmc_lr``); its value is checked against the field's
-declared type (:func:`~rombrl_lite.checks.coerce`) before any work starts.
-
-The ``paper`` profile is the appendix table of the paper (docs/method.md §7.1) exactly: the rows
-of :data:`TASK_ROWS` (T is the task's own, :class:`~rombrl_lite.envs.TaskSpec`). Its "Rollout" is
-:attr:`Budget.transitions` (real TRAINING transitions per outer iteration; the original code's
-held-out transitions come on top: :attr:`Budget.holdout`), its "Samples" :attr:`Budget.sim_steps`
-(simulated steps per TRPO iteration), "Outer"/"Inner" iterations. The same table holds for every
-model-based method; the "5x more samples" ablation multiplies Samples by 5
-(``samples_multiplier=5``).
+The tree is frozen dataclasses, each declared beside the code it configures with its fields'
+meanings and paper values (the defaults are the paper's): model-based methods
+:class:`~rombrl_lite.algorithms.ModelBasedSettings` with ``dynamics``, ``policy``, ``trpo`` and
+``env``; model-free ones :class:`~rombrl_lite.baselines.ModelFreeSettings`. :func:`resolve`
+layers the field defaults, the method's Fisher product, the task's row, the profile's changes,
+then the user's options: a field's dotted path (``dynamics.sghmc_lr``) or, where one field of
+the method's tree has that name, the name alone (``sghmc_lr``), checked against the field's type
+before any work starts. ``paper`` is the appendix table (docs/method.md §7.1) exactly; its
+"Rollout" is :attr:`Budget.transitions`, "Samples" :attr:`Budget.sim_steps`.
 """
 
 from __future__ import annotations
@@ -46,7 +30,8 @@ from .baselines import ModelFreeSettings, PPOConfig
 from .bnn import BNNConfig, ModelConfig
 from .checks import check_choice, check_int, coerce, is_node_type
 from .ensemble import EnsembleConfig
-from .envs import EnvOptions, get_task
+from .envs import V5_TASKS, EnvOptions, get_task
+from .envs.tasks import DIFF_DRIVE_GOALS
 from .policies import PolicyConfig
 from .profiles import PROFILES, check_profile
 from .trpo import TRPOConfig
@@ -131,13 +116,10 @@ class TaskRow:
     scale: float
     """The SGHMC temperature-inverse (``dynamics.scale``)."""
     transitions: int
-    """Rollout: real training transitions per outer iteration."""
     outer: int
-    """Outer iterations."""
     sim_steps: int
-    """Samples: simulated steps per TRPO iteration."""
     inner: int
-    """TRPO iterations per outer iteration."""
+    """Rollout, Outer, Samples, Inner: the :class:`Budget` fields of the same names."""
     holdout: int = 1000
     """Held-out real transitions per iteration (the original code's ``sample_valid_size``)."""
     eval_episodes: int = 5
@@ -167,8 +149,6 @@ TASK_ROWS: dict[str, TaskRow | str] = {
 }
 #: The tasks of the paper's table (the rows of their own).
 PAPER_TASKS = tuple(task for task, row in TASK_ROWS.items() if isinstance(row, TaskRow))
-#: Tasks whose horizon is the user's choice (gymnasium's v5 envs).
-FREE_HORIZON = ("Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Ant-v5")
 
 
 def paper_row(task: str) -> str:
@@ -193,27 +173,13 @@ BEFORE_ORIGINAL_RULES: dict[str, Any] = dict(
     sim_refill=False, baseline_fit="this_batch", scoring_stops_at_done=True, policy_init="torch",
     bias_init="zero", lambda_init=1.0)
 
-#: What each profile changes, as data (``paper`` = the table above exactly):
-#:
-#: * ``outer`` / ``inner``: outer iterations per task (``"*"``: every other task) and TRPO
-#:   iterations per search; ``per_T``: budget fields as multiples of the task's T;
-#: * ``model_free``: the model-free budget, ``factor`` times the model-based run's training
-#:   transitions in batches of ~5000 real steps (rllab's TRPO batch size order; the paper gives
-#:   no table for these baselines, it reports that they need 25-100x more real steps), or a fixed
-#:   ``outer`` with ``per_T`` batches;
-#: * ``settings``: options applied to every method's tree that has them; ``not_on``: the rows
-#:   that keep some of their own values (differential drive's 2x100 network is already small).
-#:
-#: ``quick`` (the laptop): the paper's real and simulated data per iteration, but only as many
-#: outer iterations as the authors' reference budget of the forward figure needs (20k training
-#: transitions: 10 iterations; Ant 50k: 13 of 4000; the transfer tasks 8), at most 20 TRPO
-#: iterations per search (100 cost 3x as much and were not better on Hopper by its 7th
-#: iteration, design seed 100), 2x256 networks (a training step ~9x faster than 2x1024, 20
-#: samples' rollouts ~10x), a third of the paper's Adam and burn-in steps and thinning 50 (the
-#: same k = 20 samples), and the behaviour its committed runs were made with
-#: (:data:`BEFORE_ORIGINAL_RULES`). ``paper`` runs at the machine's speed: the counter-noise
-#: SGHMC (one compiled loop per step), bf16 products where the CPU has bf16 units
-#: (rombrl_lite.precision) and denormals flushed to zero in the fit. ``smoke``: CI only.
+#: What each profile changes, as data (``paper`` = the table above exactly; why quick is what it
+#: is: docs/results.md §6): ``outer`` / ``inner``, the outer iterations per task (``"*"``: every
+#: other task) and TRPO iterations per search; ``per_T``, budget fields as multiples of the task's
+#: T; ``model_free``, the model-free budget (``factor`` times the model-based run's training
+#: transitions in batches of ~5000 real steps, or a fixed ``outer`` of ``per_T`` batches);
+#: ``settings``, options applied to every method's tree that has them, but on the rows of
+#: ``not_on`` (differential drive's 2x100 network is small already). ``smoke`` is for CI only.
 PROFILE_CHANGES: dict[str, dict[str, Any]] = {
     "smoke": dict(
         outer={"*": 2}, inner=2, per_T=dict(transitions=1, holdout=1, sim_steps=4),
@@ -336,7 +302,7 @@ class ExperimentConfig:
         if not isinstance(self.options, dict):
             raise ValueError(f"options must be a dict, got {type(self.options).__name__}")
         task_T = get_task(self.task).horizon
-        if (self.budget.horizon != task_T and self.task not in FREE_HORIZON
+        if (self.budget.horizon != task_T and self.task not in V5_TASKS
                 and not self.allow_horizon_change):
             raise ValueError(
                 f"budget.horizon {self.budget.horizon} differs from task {self.task!r}'s horizon "
@@ -384,7 +350,7 @@ _READ_ONLY_IF: dict[str, typing.Callable[[str, Any], str | None]] = {
     "balanced": lambda task, s: None if s.root_sampling != "per_batch" else (
         "root_sampling is 'per_batch', one model for the whole batch: there is no draw to "
         "balance"),
-    "terminal_penalty": lambda task, s: None if paper_row(task) == "diff_drive" else (
+    "terminal_penalty": lambda task, s: None if task in DIFF_DRIVE_GOALS else (
         "only the diff_drive tasks have a terminal penalty"),
     "dynamics_inputs": lambda task, s: None if get_task(task).position_dims else (
         f"ME-TRPO's code hides no position input on {task!r} (its observation has no "

@@ -163,6 +163,47 @@ def test_the_literal_default_finder_finds_a_repeated_default(tmp_path):
                                        ("f", "c", None)]
 
 
+def _task_fact_copies(path, tasks):
+    """Places in a file that restate which tasks form a group: a tuple, list or set literal of
+    two or more task names, or a test of a name's prefix that some task name has
+    (``name.startswith("diff_drive")``). Such a group is a fact of the tasks' module."""
+    import ast
+
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.Tuple, ast.List, ast.Set)) and len(node.elts) >= 2 and all(
+                isinstance(e, ast.Constant) and e.value in tasks for e in node.elts):
+            out.append((node.lineno, "group", tuple(e.value for e in node.elts)))
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "startswith" and node.args
+                and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)
+                and any(t.startswith(node.args[0].value) for t in tasks)):
+            out.append((node.lineno, "prefix", node.args[0].value))
+    return out
+
+
+def test_task_groups_are_declared_once_in_the_tasks_module(tmp_path):
+    """Which tasks are gymnasium's v5 envs (their horizon the user's) and which have a goal and
+    a terminal penalty is declared once, in rombrl_lite/envs/tasks.py (``V5_TASKS``,
+    ``DIFF_DRIVE_GOALS``); no other module lists those groups again or tests a name's prefix."""
+    from pathlib import Path
+
+    import rombrl_lite
+    from rombrl_lite.envs import TASKS
+
+    probe = tmp_path / "m.py"
+    probe.write_text("A = ('hopper', 'ant')\nB = 'x'.startswith('diff')\nC = ('cuda', 'ant')\n"
+                     "D = 'x'.startswith('~')\n")
+    assert _task_fact_copies(probe, TASKS) == [(1, "group", ("hopper", "ant")), (2, "prefix",
+                                                                                 "diff")]
+    package = Path(rombrl_lite.__file__).parent
+    owner = package / "envs" / "tasks.py"
+    copies = [(str(path.relative_to(package)), *where)
+              for path in sorted(package.rglob("*.py")) if path != owner
+              for where in _task_fact_copies(path, TASKS)]
+    assert not copies, copies
+
+
 def test_options_are_dotted_paths_or_unambiguous_names():
     dotted = resolve(ExperimentConfig("hopper", "bnn_mlp", "smoke",
                                       options={"dynamics.sghmc_lr": 5e-4, "policy.init_std": 0.5,

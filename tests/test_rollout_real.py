@@ -111,6 +111,27 @@ def test_train_trpo_rows_and_determinism():
     assert np.array_equal(ev, ev2)
 
 
+@pytest.mark.parametrize("fit", ["previous_batch", "this_batch"])
+def test_train_trpo_is_collect_and_update_with_the_runs_baseline(fit):
+    """train_trpo's iterations are the pieces' own: collect with the iteration's seed, then one
+    trpo.update with the run's baseline (kept across batches for "previous_batch": it once
+    fitted a fresh one per batch whatever the config said)."""
+    from rombrl_lite.trpo import LinearFeatureBaseline, TRPOConfig, update
+
+    cfg = TRPOConfig(baseline_fit=fit)
+    rows = train_trpo(lambda: gym.make("Pendulum-v1"), _policy("mlp"), iterations=3,
+                      steps_per_iter=60, horizon=20, cfg=cfg, seed=5, progress=False, n_envs=2,
+                      eval_episodes=0)
+    pol, envs, baseline = _policy("mlp"), _pendulum(2), LinearFeatureBaseline.for_run(cfg)
+    assert (baseline is None) == (fit == "this_batch")
+    seeds = np.random.default_rng(5).integers(0, 2**31 - 1, size=(3, 2)).tolist()
+    for row, (seed, _) in zip(rows, seeds, strict=True):
+        batch = collect(envs, pol, 20, min_steps=60, exploration="policy", seed=seed)
+        diagnostics = update(pol, batch, cfg, baseline)
+        assert row["train_return_mean"] == float(batch.episode_returns().mean())
+        assert {k: row[k] for k in diagnostics} == diagnostics
+
+
 @pytest.mark.slow
 def test_trpo_learns_inverted_pendulum():
     def env_fn():

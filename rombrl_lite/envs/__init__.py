@@ -20,14 +20,20 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from rombrl_lite.envs.tasks import DIFF_DRIVE_GOALS, TASKS, EnvOptions, TaskSpec, get_task
+from rombrl_lite.envs.tasks import (
+    DIFF_DRIVE_GOALS,
+    TASKS,
+    V5_TASKS,
+    EnvOptions,
+    TaskSpec,
+    get_task,
+)
 
 if TYPE_CHECKING:
     import gymnasium as gym
 
-__all__ = ["GYMNASIUM_IDS", "TASKS", "EnvOptions", "TaskSpec", "get_task", "make_env"]
-
-_V5 = ("Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Ant-v5")
+__all__ = ["GYMNASIUM_IDS", "TASKS", "V5_TASKS", "EnvOptions", "TaskSpec", "get_task",
+           "make_env"]
 
 
 def make_env(
@@ -56,7 +62,7 @@ def make_env(
     import gymnasium as gym
     from gymnasium.wrappers import TimeLimit
 
-    if name in _V5:
+    if name in V5_TASKS:
         extra = {}
         if name == "HalfCheetah-v5":  # the same masses without MuJoCo 4's deprecated attribute
             from rombrl_lite.envs.assets import gymnasium_asset, without_settotalmass
@@ -76,7 +82,7 @@ def make_env(
 def _base_env(name: str, horizon: int, goal=None, terminal_penalty: bool = False,
               render_mode: str | None = None) -> gym.Env:
     """A paper task's env without the TimeLimit (make_env and gymnasium.make add it)."""
-    if name.startswith("diff_drive"):
+    if name in DIFF_DRIVE_GOALS:
         if render_mode is not None:
             raise ValueError(f"diff_drive has no render modes, got render_mode={render_mode!r}")
         from rombrl_lite.envs.diff_drive import DiffDriveEnv
@@ -111,7 +117,7 @@ def registered_env(task: str, **options) -> gym.Env:
 #: when ``rombrl_lite.envs`` is imported, with the paper's horizon as ``max_episode_steps``.
 GYMNASIUM_IDS = {
     task: "rombrl_lite/" + "".join(part.capitalize() for part in task.split("_")) + "-v0"
-    for task in TASKS if task not in _V5
+    for task in TASKS if task not in V5_TASKS
 }
 
 

@@ -51,7 +51,10 @@ TerminalFn = Callable[[Tensor], Tensor]
 DIFF_DRIVE_GOALS: Mapping[str, tuple[float, float]] = MappingProxyType(
     {"diff_drive": (6.0, -6.0), "diff_drive_switched": (6.0, 6.0)}
 )
-"""Goal positions of the goal-switching task (docs/method.md §6): original, then switched."""
+"""Goal positions of the goal-switching task (docs/method.md §6): original, then switched. Its
+keys are the differential-drive tasks, the only ones with a goal and a terminal penalty."""
+V5_TASKS: tuple[str, ...] = ("Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Ant-v5")
+"""gymnasium's own v5 envs (its observations and rewards; the horizon is the user's choice)."""
 
 TERMINAL_PENALTY_WEIGHT = 5000.0
 """Weight of the optional differential-drive terminal penalty 5000 * ||p_T - p_goal||^2."""
@@ -402,10 +405,7 @@ _BUILDERS: dict[str, Callable[[], TaskSpec]] = {
     "backward_ant": partial(_ant, "backward_ant", -1.0),
     "diff_drive": partial(_diff_drive, "diff_drive", None, False),
     "diff_drive_switched": partial(_diff_drive, "diff_drive_switched", None, False),
-    "Swimmer-v5": partial(_v5, "Swimmer-v5"),
-    "Hopper-v5": partial(_v5, "Hopper-v5"),
-    "HalfCheetah-v5": partial(_v5, "HalfCheetah-v5"),
-    "Ant-v5": partial(_v5, "Ant-v5"),
+    **{name: partial(_v5, name) for name in V5_TASKS},
 }
 
 TASKS: tuple[str, ...] = tuple(_BUILDERS)
@@ -471,11 +471,11 @@ def get_task(
             paper states it, the original code never applies it; default off).
     """
     check_task_name(name)
-    if not name.startswith("diff_drive") and (goal is not None or terminal_penalty):
+    if name not in DIFF_DRIVE_GOALS and (goal is not None or terminal_penalty):
         raise ValueError(
             f"goal / terminal_penalty apply to the diff_drive tasks only, not {name!r}"
         )
-    if name.startswith("diff_drive"):
+    if name in DIFF_DRIVE_GOALS:
         spec = _diff_drive(name, goal, bool(terminal_penalty))
     else:
         spec = _BUILDERS[name]()
