@@ -54,7 +54,6 @@ from .models import SampledModels, calibration_metrics, out_of_range_fractions
 from .online import COMPACT, data_log_likelihood, fit_online
 from .policies import Policy, PolicyConfig, make_policy
 from .precision import DEFAULT_DEVICE, ROLLOUT_DTYPES, check_device, torch_device, torch_dtype
-from .results import metrics_row
 from .rollout import (
     BALANCED,
     NOISE_SCALE,
@@ -317,9 +316,9 @@ class ModelBased(RealEnvMethod):
             evaluation = self.evaluate(self.policy)
         self.track_real_return(evaluation["eval_return_mean"])
         self.iteration += 1
-        return metrics_row(train_transitions=self.train_transitions, real_steps=self.real_steps,
-                           train_return_mean=explore_return, policy_resets=self.policy_resets,
-                           **model_metrics, **search, **evaluation, **timer.seconds)
+        return dict(train_transitions=self.train_transitions, real_steps=self.real_steps,
+                    train_return_mean=explore_return, policy_resets=self.policy_resets,
+                    **model_metrics, **search, **evaluation, **timer.seconds)
 
     def collect_real_data(self) -> tuple[Trajectories | None, float]:
         """Step 1: whole episodes with the original code's exploration noise until

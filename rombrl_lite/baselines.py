@@ -30,7 +30,6 @@ from .algorithms import COLLECT, EVAL, POLICY, RealEnvMethod, Timer, new_policy
 from .checks import check_int, is_number
 from .envs import EnvOptions, make_env
 from .policies import Policy, PolicyConfig
-from .results import metrics_row
 from .rollout import collect, evaluate
 from .trpo import LinearFeatureBaseline, TRPOConfig, update
 
@@ -169,6 +168,7 @@ class ModelFreeTRPO(RealEnvMethod):
                                  **self.settings.policy.kwargs())
         self.learner = TRPOLearner(self.env, self.policy, cfg.budget.horizon,
                                    cfg.budget.transitions, self.settings.trpo, cfg.eval_episodes)
+        self.baseline = self.learner.baseline  # the run's (None: a fresh one per batch)
 
     def iterate(self) -> dict[str, Any]:
         timer = Timer()
@@ -176,27 +176,26 @@ class ModelFreeTRPO(RealEnvMethod):
                                    timer)
         self._count()
         self.iteration += 1
-        return metrics_row(train_transitions=self.train_transitions, real_steps=self.real_steps,
-                           policy_iters=1, **{k: v for k, v in row.items() if k in _EVAL_ROW},
-                           **timer.seconds)
+        return dict(train_transitions=self.train_transitions, real_steps=self.real_steps,
+                    policy_iters=1, **{k: v for k, v in row.items() if k in _EVAL_ROW},
+                    **timer.seconds)
 
     def _count(self) -> None:
         self.train_transitions = self.learner.train_steps
         self.real_steps = self.learner.train_steps + self.learner.eval_steps
 
     def state_dict(self) -> dict[str, Any]:
-        baseline = self.learner.baseline
         return {**self.counters(),
                 "policy": {k: v.clone() for k, v in self.policy.state_dict().items()},
-                **({} if baseline is None else {"baseline": baseline.state_dict()})}
+                **({} if self.baseline is None else {"baseline": self.baseline.state_dict()})}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)
         self.learner.train_steps = self.train_transitions
         self.learner.eval_steps = self.real_steps - self.train_transitions
         self.policy.load_state_dict(state["policy"])
-        if self.learner.baseline is not None:
-            self.learner.baseline.load_state_dict(state["baseline"])
+        if self.baseline is not None:
+            self.baseline.load_state_dict(state["baseline"])
 
 
 #: What a model-free TRPO run's metrics row keeps of an iteration's statistics.
@@ -326,10 +325,10 @@ class PPOBaseline(RealEnvMethod):
         with timer("eval"):
             evaluation = self.evaluate(self.actor)
         self.iteration += 1
-        return metrics_row(train_transitions=self.train_transitions, real_steps=self.real_steps,
-                           policy_iters=self.model.n_epochs,
-                           train_return_mean=float(np.mean(finished)) if finished else np.nan,
-                           **evaluation, **timer.seconds)
+        return dict(train_transitions=self.train_transitions, real_steps=self.real_steps,
+                    policy_iters=self.model.n_epochs,
+                    train_return_mean=float(np.mean(finished)) if finished else np.nan,
+                    **evaluation, **timer.seconds)
 
     def state_dict(self) -> dict[str, Any]:
         return copy.deepcopy({

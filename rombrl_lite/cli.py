@@ -131,9 +131,8 @@ def _curve(folder: Path) -> str:
     """Draw ``folder/curve.png`` unless it is there and up to date; a read-only folder, a
     folder being written, or metrics the figure cannot read get a note instead: the drawing
     never fails a finished run (read-only results stay usable)."""
-    from .experiment import RunLocked, run_lock
     from .plotting import plot_run
-    from .results import BadRunFolder, remove_stale_tmp
+    from .results import BadRunFolder, RunLocked, remove_stale_tmp, run_lock
 
     curve = folder / "curve.png"
     try:
@@ -352,9 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
 # ---- errors -------------------------------------------------------------------------------------
 def _user_errors() -> tuple[type[BaseException], ...]:
     """What a user or the machine causes: said in one line, exit code 2."""
-    from .experiment import ConfigMismatch, RunLocked
     from .figures import NotebookFailed, NotebooksMissing
-    from .results import BadRunFolder, CorruptCheckpoint
+    from .results import BadRunFolder, ConfigMismatch, CorruptCheckpoint, RunLocked
     from .sweep import RayUnavailable, SweepFailed
 
     return (ValueError, TypeError, KeyError, OSError, FloatingPointError, ConfigMismatch,

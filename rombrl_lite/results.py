@@ -1,8 +1,11 @@
 """The files of a run folder, written atomically and read back safely (docs/results.md).
 
 ``results/<experiment>/<task>/<method>/seed<N>/`` holds ``config.json``, ``metrics.csv``,
-``checkpoint.pt`` and ``DONE``. This module knows only files: it is what notebooks, plots and the
-transfer protocol read, and what :mod:`rombrl_lite.experiment` writes.
+``checkpoint.pt`` and ``DONE``. This module knows the folder: its files (what notebooks, plots
+and the transfer protocol read), the metrics schema, the checkpoint's layout, and a run
+folder's life (its lock; whether a finished one is this run and can be re-used; opening one to
+resume from its checkpoint, or fresh where that loses nothing). :func:`rombrl_lite.experiment.run`
+drives the run's loop through these.
 
 Every write goes to a temporary file in the same folder, is flushed to disk and then renamed
 over the target (``os.replace``), so a reader (or a run killed mid-write) sees either the old or
@@ -16,6 +19,8 @@ tree, the library versions, the host and its CPU.
 from __future__ import annotations
 
 import csv
+import errno
+import fcntl
 import hashlib
 import io
 import json
@@ -24,16 +29,23 @@ import os
 import platform
 import re
 import secrets
+import stat
 import subprocess
 import time
+from collections.abc import Callable
+from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from . import __version__
 from .precision import cpu_has_bf16
+from .records import describe, run_diffs
+
+if TYPE_CHECKING:  # a type name only: experiment.py imports this module
+    from .experiment import Algorithm
 
 
 class CorruptCheckpoint(RuntimeError):
@@ -404,3 +416,207 @@ def _cpu_model() -> str | None:
     except OSError:
         pass
     return platform.processor() or None
+
+
+# ---- a run folder's life: its lock, re-use, opening and restoring --------------------------------
+class RunLocked(RuntimeError):
+    """Another process is writing this run folder."""
+
+
+class ConfigMismatch(RuntimeError):
+    """The folder (or its checkpoint) holds a run with a different config; nothing was
+    overwritten."""
+
+
+@contextmanager
+def run_lock(folder: Path):
+    """Hold an exclusive lock on ``folder/.lock`` for the duration of the block. A ``.lock``
+    that is a link (symbolic or hard) or not a plain file is refused, never written through."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = folder / ".lock"
+    try:
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR | os.O_NOFOLLOW, 0o644)
+    except OSError as err:
+        if err.errno == errno.ELOOP and lock.is_symlink():
+            raise BadRunFolder(f"{lock} is a symbolic link (to {os.readlink(lock)}), not a lock "
+                               f"file; it was not followed: remove it") from None
+        raise
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
+            raise BadRunFolder(f"{lock} is not a plain file of its own (another file's hard "
+                               f"link, or a device or pipe); it was not written: remove it")
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunLocked(f"{folder} is being written by another process") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        os.close(fd)  # closing releases the flock
+
+
+def checkpoint_state(algo: Algorithm, rows: list[dict], wall: float, record: dict) -> dict:
+    """What checkpoint.pt holds: the method's ``state_dict()``, the metrics rows so far, the
+    wall seconds and the run's record (the one layout, read by :func:`open_run`)."""
+    return {"algorithm": algo.state_dict(), "metrics": rows, "wall_s": wall, "run": record}
+
+
+def open_run(folder: Path, record: dict[str, Any], outer: int, build: Callable[[], Algorithm]
+             ) -> tuple[Algorithm, list[dict], float]:
+    """The run's algorithm and its rows and wall seconds so far: restored from the folder's
+    checkpoint.pt (checked to be this run's), or fresh, with config.json written (after
+    checking that the folder holds nothing of another run, nothing that would be lost)."""
+    path = folder / "checkpoint.pt"
+    state = None
+    if path.exists():
+        check_same_config(folder, record)
+        state = load_checkpoint(path)
+        check_checkpoint_run(path, state, record)
+    else:
+        check_nothing_lost(folder, record)
+    # built before config.json is written: a run that cannot be built (out of memory) leaves
+    # no config.json that would refuse the same command with smaller sizes
+    algo = build()
+    if state is None:
+        write_config(folder, record)
+        return algo, [], 0.0
+    rows, wall = restore(algo, path, state, record, outer)
+    if len(rows) < outer:
+        record_resume(folder, len(rows))  # this piece may run on another CPU or commit
+    return algo, rows, wall
+
+
+def check_nothing_lost(folder: Path, record: dict[str, Any]) -> None:
+    """A folder without checkpoint.pt (and DONE) is started from scratch only where that loses
+    nothing: a config.json there must be this run's, and a metrics.csv cannot be resumed (its
+    rows would be overwritten), e.g. a committed summary whose checkpoint is not in the tree."""
+    has_config = (folder / "config.json").exists()
+    if has_config:
+        check_same_config(folder, record)
+    if (folder / "metrics.csv").exists():
+        what = "this run's results" if has_config else "a run's results (no config.json says which)"
+        raise BadRunFolder(f"{folder / 'metrics.csv'} holds {what} but there is no checkpoint.pt "
+                           f"to resume from; nothing was overwritten: restore checkpoint.pt to "
+                           f"resume it, or move the folder away to start this run from scratch")
+
+
+def recorded_threads(folder: Path) -> int | None:
+    """The torch thread count the run's config.json records (None: recorded before it was);
+    :class:`BadRunFolder` naming the file when it is damaged."""
+    path = folder / "config.json"
+    provenance = read_config(folder).get("provenance", {})
+    if not isinstance(provenance, dict):
+        raise BadRunFolder(f"{path}: its provenance is not an object; restore the file")
+    threads = provenance.get("threads")
+    if threads is not None and (type(threads) is not int or threads < 1):
+        raise BadRunFolder(f"{path}: provenance.threads is {threads!r}, not a thread count; "
+                           f"restore the file")
+    return threads
+
+
+def check_finished(folder: Path, record: dict[str, Any], outer: int) -> bool:
+    """For a folder with ``DONE``: is it this run, finished, with a complete metrics.csv?
+
+    True: re-use it as it is (nothing is written). False: metrics.csv is damaged but the
+    folder's checkpoint.pt can rebuild it (:func:`run` does, under the lock). Raises
+    :class:`ConfigMismatch` for another run's folder and :class:`BadRunFolder` (saying to delete
+    the folder) when nothing can rebuild the damage, e.g. in committed summaries, which have no
+    checkpoint."""
+    check_same_config(folder, record)
+    try:
+        check_metrics(folder / "metrics.csv", outer)
+        return True
+    except BadRunFolder as err:
+        problem = str(err)
+    if not (folder / "checkpoint.pt").is_file():
+        raise BadRunFolder(f"{folder} is marked DONE but {problem}, and it has no checkpoint.pt "
+                           f"to rebuild it from: delete the folder to recompute this run")
+    return False
+
+
+def rebuild_metrics(folder: Path, record: dict[str, Any], outer: int) -> None:
+    """Write metrics.csv again from the rows of the finished run's checkpoint."""
+    path = folder / "checkpoint.pt"
+    todo = "delete the folder to recompute this run"
+    state = load_checkpoint(path, hint=f"Its metrics.csv is damaged too: {todo}.")
+    try:
+        check_checkpoint_run(path, state, record)
+    except ConfigMismatch as err:
+        raise BadRunFolder(f"{folder}: metrics.csv is damaged and {err}".replace(
+            "move it away to start this run from scratch", todo)) from None
+    rows = state["metrics"]
+    if not isinstance(rows, list) or len(rows) != outer:
+        raise BadRunFolder(f"{folder}: metrics.csv is damaged and checkpoint.pt does not hold "
+                           f"the {outer} rows of the finished run: {todo}")
+    write_csv(folder / "metrics.csv", rows)
+    check_metrics(folder / "metrics.csv", outer)
+
+
+def restore(algo: Algorithm, path: Path, state: dict, record: dict[str, Any], outer: int
+            ) -> tuple[list[dict], float]:
+    """Load a checkpoint's state into ``algo``; return its metrics rows and wall seconds. A
+    file that does not fit this run's algorithm (another task's or method's, or a torch file
+    with other keys) is named, in one message, instead of torch's ``load_state_dict`` text."""
+    run = f"{record['config']['task']}/{record['config']['method']}"
+    theirs = state.get("algorithm")
+    mine = set(algo.state_dict())  # the entries a state of this algorithm has
+    if not isinstance(theirs, dict) or set(theirs) != mine:
+        found = sorted(map(str, theirs)) if isinstance(theirs, dict) else []
+        what = "; ".join(part for part in (
+            _names("missing", sorted(mine - set(found))),
+            _names("unexpected", sorted(set(found) - mine))) if part)
+        raise CorruptCheckpoint(
+            f"{path} is not a checkpoint of a {run} run ({what or 'no state'})."
+            f" It was left in place: move it away to start this run from scratch.")
+    try:
+        algo.load_state_dict(theirs)
+        rows, wall = list(state["metrics"]), float(state.get("wall_s", 0.0))
+        if len(rows) > outer or not all(isinstance(r, dict) for r in rows):
+            raise ValueError("its metrics rows do not fit this run's budget")
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, RuntimeError) as err:
+        what = f"missing entry {err.args[0]!r}" if isinstance(err, KeyError) and err.args else (
+            "its tensors do not fit this run's networks" if isinstance(err, RuntimeError)
+            else "its contents do not fit this run")
+        raise CorruptCheckpoint(
+            f"{path} is not a checkpoint of a {run} run ({what}). It was left "
+            f"in place: move it away to start this run from scratch.") from None
+    return rows, wall
+
+
+def check_same_config(folder: Path, record: dict[str, Any]) -> None:
+    """Raise :class:`ConfigMismatch` unless ``folder/config.json`` holds this run
+    (:func:`~rombrl_lite.records.run_diffs`). The message names every differing field with both
+    values."""
+    diffs = run_diffs(read_config(folder), record)
+    if diffs:
+        raise ConfigMismatch(f"{folder} holds a run with a different config: {describe(diffs)}; "
+                             f"use another output folder (or --experiment), or move that one away")
+
+
+def check_checkpoint_run(path: Path, state: dict, record: dict[str, Any]) -> None:
+    """A checkpoint belongs to the run that wrote it: refuse one of another run."""
+    if not isinstance(state, dict) or "algorithm" not in state or "metrics" not in state:
+        raise ConfigMismatch(f"{path} is not a checkpoint of a rombrl_lite run (no algorithm "
+                             f"state); move it away to start this run from scratch")
+    if "run" not in state:
+        return  # written before checkpoints recorded their run: config.json was checked
+    run_record = migrate_record(state["run"]) if isinstance(state["run"], dict) else {}
+    theirs = run_record.get("config") if isinstance(run_record.get("config"), dict) else {}
+    mine = record["config"]
+    if (theirs.get("task"), theirs.get("method")) != (mine["task"], mine["method"]):
+        raise ConfigMismatch(f"{path} is a checkpoint of a {theirs.get('task')}/"
+                             f"{theirs.get('method')} run, not of this {mine['task']}/"
+                             f"{mine['method']} run; move it away to start this run from scratch")
+    diffs = run_diffs(run_record, record)
+    if diffs:
+        raise ConfigMismatch(f"{path} belongs to another run: {describe(diffs)}; move it away "
+                             f"to start this run from scratch")
+
+
+def _names(kind: str, names: list[str], limit: int = 4) -> str:
+    if not names:
+        return ""
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return f"{kind} entries {', '.join(names[:limit])}{more}"

@@ -70,7 +70,8 @@ def _run_job(job: Job, threads: int = 1) -> str:
 def plan(configs: list[ExperimentConfig], results_root: str | Path) -> list[Job]:
     """Validate every config first (nothing runs if one is bad, or if a finished folder holds
     another config); return the jobs still to run."""
-    from .experiment import check_config, check_finished
+    from .experiment import check_config
+    from .results import check_finished
 
     records = [check_config(cfg) for cfg in configs]
     folders = [cfg.run_dir(results_root) for cfg in configs]

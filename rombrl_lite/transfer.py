@@ -69,7 +69,7 @@ def source_identity(source_dir: str | Path) -> dict[str, str]:
     (``transfer_source``): its folder resolved to an absolute path (for the reader), and what
     identifies the run wherever its folder is: the digest of its config.json and its DONE time
     (a re-run of the source writes both anew). A finished target is re-used for the same source
-    run only (:func:`rombrl_lite.experiment.check_same_config`), whatever path names it."""
+    run only (:func:`rombrl_lite.results.check_same_config`), whatever path names it."""
     folder = Path(source_dir)
     return {"folder": str(folder.resolve()),
             "config_sha256": hashlib.sha256((folder / "config.json").read_bytes()).hexdigest(),

@@ -236,7 +236,7 @@ def hold_lock(tmp: Path, finished: Path) -> list[str]:
     folder = tmp / "run"
     holder = subprocess.Popen(
         [sys.executable, "-c",
-         "import sys, time; from pathlib import Path; from rombrl_lite.experiment import run_lock\n"
+         "import sys, time; from pathlib import Path; from rombrl_lite.results import run_lock\n"
          "with run_lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(120)",
          str(folder)], stdout=subprocess.PIPE, text=True, env=ENV)
     BACKGROUND[tmp] = holder

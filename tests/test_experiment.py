@@ -10,8 +10,8 @@ import time
 import pytest
 
 from rombrl_lite.config import ExperimentConfig
-from rombrl_lite.experiment import ConfigMismatch, run
-from rombrl_lite.results import read_metrics
+from rombrl_lite.experiment import run
+from rombrl_lite.results import ConfigMismatch, read_metrics
 
 TASK, METHOD = "diff_drive", "bnn_lstm"
 

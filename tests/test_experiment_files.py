@@ -6,11 +6,12 @@ import sys
 import pytest
 import torch
 
-from rombrl_lite.experiment import RunLocked, run_lock
 from rombrl_lite.results import (
     CorruptCheckpoint,
+    RunLocked,
     load_checkpoint,
     read_metrics,
+    run_lock,
     save_checkpoint,
     write_csv,
 )

@@ -15,15 +15,18 @@ from pathlib import Path
 import pytest
 
 from rombrl_lite.config import ExperimentConfig
-from rombrl_lite.experiment import ConfigMismatch, check_config, check_finished, run, run_lock
+from rombrl_lite.experiment import check_config, run
 from rombrl_lite.results import (
     BadRunFolder,
+    ConfigMismatch,
     atomic_write_text,
+    check_finished,
     load_checkpoint,
     migrate_record,
     read_config,
     read_metrics,
     read_runs,
+    run_lock,
     write_csv,
 )
 

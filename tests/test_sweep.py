@@ -11,8 +11,7 @@ import tempfile
 import pytest
 
 from rombrl_lite.config import ExperimentConfig
-from rombrl_lite.experiment import ConfigMismatch
-from rombrl_lite.results import read_metrics
+from rombrl_lite.results import ConfigMismatch, read_metrics
 from rombrl_lite.sweep import sweep
 
 TASK, METHOD = "diff_drive", "me_trpo"
@@ -125,7 +124,7 @@ def test_a_failed_run_is_reported_in_plain_words(tmp_path, monkeypatch):
     folder) is reported in the CLI's words (its ``explain``), without the exception's class; a
     bug keeps its class; the tracebacks are kept."""
     from rombrl_lite import cli, experiment
-    from rombrl_lite.experiment import run_lock
+    from rombrl_lite.results import run_lock
     from rombrl_lite.sweep import SweepFailed
 
     cfg = _configs([0])[0]
