@@ -102,9 +102,9 @@ class TRPOLearner:
                             exploration="policy", seed=collect_seed)
             diagnostics = update(self.policy, batch, self.cfg, self.baseline)
         self.train_steps += batch.n_steps
-        returns = batch.episode_returns().numpy()
+        returns = batch.episode_returns()
         row = {"train_return_mean": float(returns.mean()),
-               "train_return_std": float(returns.std()), **diagnostics}
+               "train_return_std": float(returns.std(unbiased=False)), **diagnostics}
         if self.eval_episodes:
             with timer("eval"):
                 stats = evaluate(self.envs, self.policy, self.horizon, self.eval_episodes,
@@ -137,15 +137,17 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
     learner = TRPOLearner(envs, policy, horizon, steps_per_iter,
                           TRPOConfig() if cfg is None else cfg, eval_episodes)
     seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(iterations, 2)).tolist()
-    kept = ("train_return_mean", "train_return_std", "eval_return_mean", "eval_return_std")
     rows, start = [], time.perf_counter()
     for it in tqdm(range(iterations), disable=not progress, desc="TRPO"):
-        row = learner.iterate(*seeds[it])
-        real = learner.train_steps + (learner.eval_steps if count_eval_steps else 0)
-        rows.append({"iteration": it, "real_steps": real}
-                    | {k: row[k] for k in kept if k in row} | {"eval_steps": learner.eval_steps}
-                    | {k: row[k] for k in row if k not in kept and not k.startswith("eval_")}
-                    | {"wall_s": time.perf_counter() - start})
+        stats = learner.iterate(*seeds[it])
+        row = {"iteration": it, "real_steps": learner.train_steps
+               + (learner.eval_steps if count_eval_steps else 0)}
+        row |= {k: stats.pop(k) for k in ("train_return_mean", "train_return_std")}
+        if eval_episodes:
+            row |= {k: stats.pop(k) for k in ("eval_return_mean", "eval_return_std")}
+        row["eval_steps"] = learner.eval_steps
+        row |= {k: v for k, v in stats.items() if not k.startswith("eval_")}  # the update's
+        rows.append(row | {"wall_s": time.perf_counter() - start})
     for env in envs:
         env.close()
     return rows
@@ -154,6 +156,11 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
 # ---------------------------------------------------------------------------------------------
 # the sweeps' model-free methods
 # ---------------------------------------------------------------------------------------------
+#: What a model-free TRPO run's metrics keep of an iteration's statistics.
+_METRICS_KEPT = ("train_return_mean", "eval_return_mean", "eval_return_std", "eval_len_mean",
+                 "eval_done_frac")
+
+
 class ModelFreeTRPO(RealEnvMethod):
     """On-policy TRPO on the real env: per iteration :meth:`TRPOLearner.iterate` on >=
     ``budget.transitions`` real steps, the evaluation from fixed start states (its steps counted
@@ -174,15 +181,12 @@ class ModelFreeTRPO(RealEnvMethod):
         timer = Timer()
         row = self.learner.iterate(self.seed_for(COLLECT, self.iteration), self.seed_for(EVAL),
                                    timer)
-        self._count()
+        self.train_transitions = self.learner.train_steps  # the learner counts the steps
+        self.real_steps = self.learner.train_steps + self.learner.eval_steps
         self.iteration += 1
         return dict(train_transitions=self.train_transitions, real_steps=self.real_steps,
-                    policy_iters=1, **{k: v for k, v in row.items() if k in _EVAL_ROW},
+                    policy_iters=1, **{k: v for k, v in row.items() if k in _METRICS_KEPT},
                     **timer.seconds)
-
-    def _count(self) -> None:
-        self.train_transitions = self.learner.train_steps
-        self.real_steps = self.learner.train_steps + self.learner.eval_steps
 
     def state_dict(self) -> dict[str, Any]:
         return {**self.counters(),
@@ -196,11 +200,6 @@ class ModelFreeTRPO(RealEnvMethod):
         self.policy.load_state_dict(state["policy"])
         if self.baseline is not None:
             self.baseline.load_state_dict(state["baseline"])
-
-
-#: What a model-free TRPO run's metrics row keeps of an iteration's statistics.
-_EVAL_ROW = ("train_return_mean", "eval_return_mean", "eval_return_std", "eval_len_mean",
-             "eval_done_frac")
 
 
 class _SB3Actor:

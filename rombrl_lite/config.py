@@ -30,8 +30,7 @@ from .baselines import ModelFreeSettings, PPOConfig
 from .bnn import BNNConfig, ModelConfig
 from .checks import check_choice, check_int, coerce, is_node_type
 from .ensemble import EnsembleConfig
-from .envs import V5_TASKS, EnvOptions, get_task
-from .envs.tasks import DIFF_DRIVE_GOALS
+from .envs import DIFF_DRIVE_GOALS, V5_TASKS, EnvOptions, get_task
 from .policies import PolicyConfig
 from .profiles import PROFILES, check_profile
 from .trpo import TRPOConfig

@@ -18,8 +18,8 @@ seed), because every random number comes from generators whose states are in the
 Two processes cannot write one folder at once (an ``flock`` on ``.lock``, released by the kernel
 even when the holder is killed). Nothing is clobbered: a folder without checkpoint.pt is started
 from scratch only when it holds no metrics.csv (rows that could not be resumed) and no config.json
-of another run. The folder's lock, checks, opening and restoring are
-:mod:`rombrl_lite.results`'; this module is the run's loop over them.
+of another run. The folder's lock, checks, opening and restoring live in
+:mod:`rombrl_lite.results`; this module is the run's loop over them.
 """
 
 from __future__ import annotations
@@ -64,12 +64,6 @@ class Algorithm(Protocol):
     def state_dict(self) -> dict[str, Any]: ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
-
-
-
-
-
-
 
 
 # ---- the run ------------------------------------------------------------------------------------
@@ -167,8 +161,6 @@ def _check_stop_at(stop_at: Any) -> int:
 
 
 # ---- what else reads a checkpoint: a transfer target (its source's), and compacting ------------
-
-
 def source_state(source_dir: str | Path) -> dict[str, Any]:
     """What a transfer target keeps from its source's last checkpoint (weights_only load;
     :meth:`~rombrl_lite.algorithms.ModelBased.transfer_state`). Needed only to start a target
@@ -228,22 +220,6 @@ def compact_checkpoint(folder: str | Path) -> tuple[int, int]:
             return before, before
         save_checkpoint(path, {**state, "algorithm": compact})
         return before, path.stat().st_size
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 def _plain(doc: Any) -> Any:

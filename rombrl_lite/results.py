@@ -520,10 +520,10 @@ def check_finished(folder: Path, record: dict[str, Any], outer: int) -> bool:
     """For a folder with ``DONE``: is it this run, finished, with a complete metrics.csv?
 
     True: re-use it as it is (nothing is written). False: metrics.csv is damaged but the
-    folder's checkpoint.pt can rebuild it (:func:`run` does, under the lock). Raises
-    :class:`ConfigMismatch` for another run's folder and :class:`BadRunFolder` (saying to delete
-    the folder) when nothing can rebuild the damage, e.g. in committed summaries, which have no
-    checkpoint."""
+    folder's checkpoint.pt can rebuild it (:func:`rombrl_lite.experiment.run` does, under the
+    lock). Raises :class:`ConfigMismatch` for another run's folder and :class:`BadRunFolder`
+    (saying to delete the folder) when nothing can rebuild the damage, e.g. in committed
+    summaries, which have no checkpoint."""
     check_same_config(folder, record)
     try:
         check_metrics(folder / "metrics.csv", outer)
@@ -589,6 +589,9 @@ def check_same_config(folder: Path, record: dict[str, Any]) -> None:
     """Raise :class:`ConfigMismatch` unless ``folder/config.json`` holds this run
     (:func:`~rombrl_lite.records.run_diffs`). The message names every differing field with both
     values."""
+    if not isinstance(record, dict):
+        raise TypeError(f"check_same_config takes a run's record (experiment.check_config(cfg)), "
+                        f"got {type(record).__name__}")
     diffs = run_diffs(read_config(folder), record)
     if diffs:
         raise ConfigMismatch(f"{folder} holds a run with a different config: {describe(diffs)}; "

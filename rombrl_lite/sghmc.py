@@ -88,7 +88,6 @@ def tensor_keys(step_key: int, count: int) -> list[int]:
             for j in range(count)]
 
 
-
 def check_mdecay(mdecay: float, where: str = "") -> None:
     """The momentum decay m must lie in (0, 1): m = 1 stops the chain's momentum at once, m = 0
     never damps it."""

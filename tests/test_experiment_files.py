@@ -65,7 +65,7 @@ def test_metrics_round_trip(tmp_path):
 def test_one_writer_per_folder(tmp_path):
     holder = subprocess.Popen(
         [sys.executable, "-c",
-         "import sys, time; from pathlib import Path; from rombrl_lite.experiment import run_lock\n"
+         "import sys, time; from pathlib import Path; from rombrl_lite.results import run_lock\n"
          "with run_lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(30)",
          str(tmp_path)],
         stdout=subprocess.PIPE, text=True)

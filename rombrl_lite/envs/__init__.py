@@ -32,8 +32,8 @@ from rombrl_lite.envs.tasks import (
 if TYPE_CHECKING:
     import gymnasium as gym
 
-__all__ = ["GYMNASIUM_IDS", "TASKS", "V5_TASKS", "EnvOptions", "TaskSpec", "get_task",
-           "make_env"]
+__all__ = ["DIFF_DRIVE_GOALS", "GYMNASIUM_IDS", "TASKS", "V5_TASKS", "EnvOptions", "TaskSpec",
+           "get_task", "make_env"]
 
 
 def make_env(
