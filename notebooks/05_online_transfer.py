@@ -781,32 +781,36 @@ if paper_gs:
 # points. The paper profile runs 15 iterations where quick runs 8, so its curves go about twice
 # as far. The lines above the figure say how many seeds each update has finished; until every
 # update of a method has at least two, the claim is not judged for it, and the campaign is not
-# complete until each has five. The first pair to finish (BNN+LSTM, seed 0, 2026-12-23) looked
-# like the paper's claim and unlike quick: the online run at about −650 one iteration after the
-# switch, the offline run stuck near −840 for the 15 iterations. Its second seed does not: the
-# online run hovers at −1 025 to −1 338 and the offline one at −1 421, and by the rule neither
-# update's runs reach the authors' online level (−609) within 15 iterations (online seed 0
-# comes closest, −627), so the claim is **not shown** for BNN+LSTM on two seeds; seeds 2-4 can
-# still change that. Nor for BNN+MLP and ME-TRPO on two seeds, where both updates reach the
-# authors' online level at iteration 1 to 5 after the switch (counted from 0; mean, offline against
-# online: BNN+MLP 2.0 and 1.0, saved +1.0 ± 1.0; ME-TRPO 2.5 and 3.5, −1.0 ± 1.6), while the
-# authors' offline runs need 9-14: at the paper's scale, as at quick, the offline update is not
-# the slow one here.
+# complete until each has five. On three seeds (2026-12-24) the claim is **not shown for any
+# method**. BNN+LSTM: no run of either update reaches the authors' online level (−609) within 15
+# iterations (best returns offline −838, −1 421, −986; online −627, −1 025, −984), so both
+# updates are censored at 15. The first pair (seed 0) looked like the paper's claim (online at
+# about −650 one iteration after the switch, offline stuck near −840); seeds 1 and 2 do not.
+# BNN+MLP and ME-TRPO: both updates reach the authors' online level at iteration 0 to 5 after
+# the switch (counted from 0; per seed, BNN+MLP offline 1, 3, 0 and online 1, 1, 0, saved
+# +0.7 ± 0.9; ME-TRPO offline 2, 3, 1 and online 2, 5, 1, saved −0.7 ± 1.3). The authors'
+# offline runs need 9-14, so at the paper's scale, as at quick, the offline update is not the
+# slow one here. Seeds 3 and 4 can still move these means, but not open the paper's gap: even
+# if both never reached the level (15), offline's five-seed mean would be at most 6.8 (BNN+MLP)
+# and 7.2 (ME-TRPO), against the authors' 9-14.
 #
 # The table above it says where the flat curves come from. The MLP policies (BNN+MLP and
-# ME-TRPO) end their source runs saturated: at 68-100 % of the steps a wheel's mean lies beyond
-# 1 + 2σ, up to 5-8 where the bound is 1, so they drive as bang-bang controllers. Both ME-TRPO
-# sources of seed 0 sat at one such controller (−1 342, every iteration) for all 15 iterations,
-# and the BNN+MLP sources of seed 0 for their first 5-6; seed 1's MLP sources found a better one
-# (−599 to −603). The LSTM policies' means stay within about 3.5 (a few % of the steps beyond).
+# ME-TRPO) end their source runs saturated: at 21-100 % of the steps (66-100 % in 11 of the 12
+# sources) a wheel's mean lies beyond 1 + 2σ, up to 5-8 where the bound is 1, so they drive as
+# bang-bang controllers. Both ME-TRPO sources of seed 0 sat at one such controller (−1 342, every
+# iteration) for all 15 iterations, and the BNN+MLP sources of seed 0 for their first 5-6; the
+# other MLP sources found better ones (−599 to −917). The LSTM policies' means mostly stay
+# within about 3.5 (0-9 % of the steps beyond), but seed 2's sources reach 4-5.6 (28 % and 39 %);
+# offline BNN+LSTM seed 3's source (its transfer still to run) ends at −1 343 with its means
+# within 1.6: an LSTM source can stall unsaturated too.
 # A target starts from a fresh policy, which is why every BNN+MLP and ME-TRPO transfer climbs
-# within two iterations even where its source did not: for these two methods the comparison
-# measures a fresh search on the source's data more than a posterior carried over. Their
-# targets end saturated too (70-76 % of the steps), at a
-# controller that reaches the new goal: saturation does not make a policy bad, it keeps it
-# where it is. And a stalled run need not be saturated: offline BNN+LSTM seed 1's target stays
-# at −1 421 for its 15 iterations with its means within 1.2 (its models agree with the real
-# return, −1 392 to −1 416; the search finds nothing better on them), while online BNN+LSTM
+# within two or three iterations even where its source did not: for these two methods the
+# comparison measures a fresh search on the source's data more than a posterior carried over.
+# Their targets end saturated too (68-76 % of the steps), at a controller that reaches the new
+# goal: saturation does not make a policy bad, it keeps it where it is. And a stalled run need
+# not be saturated: offline BNN+LSTM seed 1's target stays at −1 421 for its 15 iterations with
+# its means within 1.2 (its models agree with the real return, −1 392 to −1 416; the search
+# finds nothing better on them), while online BNN+LSTM
 # seed 1's target, also stalled, ends beyond the bounds at 61 % of its steps.
 
 # %% [markdown]
