@@ -75,7 +75,7 @@ class ModelFreeSettings:
 class TRPOLearner:
     """Model-free TRPO between iterations: the policy, the run's value baseline (one kept across
     batches when ``cfg.baseline_fit`` is "previous_batch", see
-    :meth:`~rombrl_lite.trpo.LinearFeatureBaseline.for_run`) and the real steps taken so far.
+    :meth:`~rombrl_lite.trpo.LinearFeatureBaseline.for_run`); its drivers count the steps.
 
     :meth:`iterate` is one iteration, the loop body of both model-free TRPO drivers (the run
     driver's checkpointed loop through :class:`ModelFreeTRPO`, and notebook 03's through
@@ -89,19 +89,17 @@ class TRPOLearner:
         self.envs, self.policy, self.horizon, self.min_steps = envs, policy, horizon, min_steps
         self.cfg, self.eval_episodes = cfg, eval_episodes
         self.baseline = LinearFeatureBaseline.for_run(cfg)
-        self.train_steps = self.eval_steps = 0
 
     def iterate(self, collect_seed: int, eval_seed: int, timer: Timer | None = None
                 ) -> dict[str, Any]:
         """One iteration; returns the training batch's return mean and (population) std, the
-        update's diagnostics and the evaluation's statistics
-        (:func:`~rombrl_lite.rollout.evaluate`)."""
+        update's diagnostics (``n_steps``: the batch's real steps) and the evaluation's statistics
+        (:func:`~rombrl_lite.rollout.evaluate`; ``eval_steps``: its real steps)."""
         timer = Timer() if timer is None else timer
         with timer("trpo"):
             batch = collect(self.envs, self.policy, self.horizon, min_steps=self.min_steps,
                             exploration="policy", seed=collect_seed)
             diagnostics = update(self.policy, batch, self.cfg, self.baseline)
-        self.train_steps += batch.n_steps
         returns = batch.episode_returns()
         row = {"train_return_mean": float(returns.mean()),
                "train_return_std": float(returns.std(unbiased=False)), **diagnostics}
@@ -109,7 +107,7 @@ class TRPOLearner:
             with timer("eval"):
                 stats = evaluate(self.envs, self.policy, self.horizon, self.eval_episodes,
                                  seed=eval_seed)
-            self.eval_steps += stats.pop("steps")
+            row["eval_steps"] = stats.pop("steps")
             row |= stats
         return row
 
@@ -137,15 +135,16 @@ def train_trpo(env_fn: Callable[[], gym.Env], policy: Policy, iterations: int,
     learner = TRPOLearner(envs, policy, horizon, steps_per_iter,
                           TRPOConfig() if cfg is None else cfg, eval_episodes)
     seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=(iterations, 2)).tolist()
-    rows, start = [], time.perf_counter()
+    rows, train_steps, eval_steps, start = [], 0, 0, time.perf_counter()
     for it in tqdm(range(iterations), disable=not progress, desc="TRPO"):
         stats = learner.iterate(*seeds[it])
-        row = {"iteration": it, "real_steps": learner.train_steps
-               + (learner.eval_steps if count_eval_steps else 0)}
+        train_steps += stats["n_steps"]
+        eval_steps += stats.pop("eval_steps", 0)
+        row = {"iteration": it, "real_steps": train_steps + (eval_steps if count_eval_steps else 0)}
         row |= {k: stats.pop(k) for k in ("train_return_mean", "train_return_std")}
         if eval_episodes:
             row |= {k: stats.pop(k) for k in ("eval_return_mean", "eval_return_std")}
-        row["eval_steps"] = learner.eval_steps
+        row["eval_steps"] = eval_steps
         row |= {k: v for k, v in stats.items() if not k.startswith("eval_")}  # the update's
         rows.append(row | {"wall_s": time.perf_counter() - start})
     for env in envs:
@@ -181,8 +180,8 @@ class ModelFreeTRPO(RealEnvMethod):
         timer = Timer()
         row = self.learner.iterate(self.seed_for(COLLECT, self.iteration), self.seed_for(EVAL),
                                    timer)
-        self.train_transitions = self.learner.train_steps  # the learner counts the steps
-        self.real_steps = self.learner.train_steps + self.learner.eval_steps
+        self.train_transitions += row["n_steps"]
+        self.real_steps += row["n_steps"] + row["eval_steps"]
         self.iteration += 1
         return dict(train_transitions=self.train_transitions, real_steps=self.real_steps,
                     policy_iters=1, **{k: v for k, v in row.items() if k in _METRICS_KEPT},
@@ -195,8 +194,6 @@ class ModelFreeTRPO(RealEnvMethod):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.load_counters(state)
-        self.learner.train_steps = self.train_transitions
-        self.learner.eval_steps = self.real_steps - self.train_transitions
         self.policy.load_state_dict(state["policy"])
         if self.baseline is not None:
             self.baseline.load_state_dict(state["baseline"])
