@@ -780,36 +780,33 @@ if paper_gs:
 # offline, mean ± std over the finished seeds) against quick's means in grey and the authors'
 # points. The paper profile runs 15 iterations where quick runs 8, so its curves go about twice
 # as far. The lines above the figure say how many seeds each update has finished; until every
-# update of a method has at least two, the claim is not judged for it, and the campaign is not
-# complete until each has five. On three or four seeds (2026-12-24) the claim is **not shown
-# for any method**. BNN+LSTM (four seeds of each update): no run of either update reaches the
-# authors' online level (−609) within 15 iterations (best returns offline −838, −1 421, −986,
-# −614; online −627, −1 025, −984, −619), so both updates are censored at 15. The first pair
-# (seed 0) looked like the paper's claim (online at about −650 one iteration after the switch,
-# offline stuck near −840); seeds 1 and 2 do not, and in seed 3 both updates climb alike to
-# about −615. BNN+MLP (four offline seeds, three online) and ME-TRPO (three each): both updates
-# reach the authors' online level at iteration 0 to 5 after the switch (counted from 0; per
-# seed, BNN+MLP offline 1, 3, 0, 1 and online 1, 1, 0, saved +0.6 ± 0.7; ME-TRPO offline 2, 3, 1
-# and online 2, 5, 1, saved −0.7 ± 1.3). The authors' offline runs need 9-14, so at the paper's
-# scale, as at quick, the offline update is not the slow one here. The remaining seeds can still
-# move these means, but not open the paper's gap: even if they never reached the level (15),
-# offline's five-seed mean would be at most 4.0 (BNN+MLP) and 7.2 (ME-TRPO), against the
-# authors' 9-14.
+# update of a method has at least two, the claim is not judged for it. The campaign is complete
+# (2026-12-24): five seeds of each of the six variants, and the claim is **not shown for any
+# method**. BNN+LSTM: no run of either update reaches the authors' online level (−609) within
+# 15 iterations (best returns offline −838, −1 421, −986, −614, −652; online −627, −1 025, −984,
+# −619, −684), so both updates are censored at 15. The first pair (seed 0) looked like the
+# paper's claim (online at about −650 one iteration after the switch, offline stuck near −840);
+# seeds 1 and 2 do not, and in seeds 3 and 4 both updates climb alike, to about −615 and −650 to
+# −685. BNN+MLP and ME-TRPO: both updates reach the authors' online level (−628 and −619) at
+# iteration 0 to 5 after the switch (counted from 0; per seed, BNN+MLP offline 1, 3, 0, 1, 2 and
+# online 1, 1, 0, 1, 2, saved +0.4 ± 0.6; ME-TRPO offline 2, 3, 1, 2, 2 and online 2, 5, 1, 2, 3,
+# saved −0.6 ± 0.7), and every run of both ends at −598 to −601. The authors' offline runs need
+# 9-14, so at the paper's scale, as at quick, the offline update is not the slow one here.
 #
 # The table above it says where the flat curves come from. The MLP policies (BNN+MLP and
-# ME-TRPO) end their source runs saturated: at 21-100 % of the steps (44-100 % in 12 of the 13
-# sources) a wheel's mean lies beyond 1 + 2σ, up to 5-8 where the bound is 1, so they drive as
+# ME-TRPO) end their source runs saturated: at 21-100 % of the steps (44-100 % in 19 of the 20
+# sources) a wheel's mean lies beyond 1 + 2σ, up to 5-11 where the bound is 1, so they drive as
 # bang-bang controllers. Both ME-TRPO sources of seed 0 sat at one such controller (−1 342, every
 # iteration) for all 15 iterations, and the BNN+MLP sources of seed 0 for their first 5-6; the
 # other MLP sources found better ones (−599 to −917). The LSTM policies' means mostly stay
-# within about 3.5 (0-9 % of the steps beyond), but seed 2's sources reach 4-5.6 (28 % and 39 %)
-# and online seed 3's 5.7 (56 %); offline BNN+LSTM seed 3's source ends at −1 343 with its means
-# within 1.6 (an LSTM source can stall unsaturated too), and its fresh target still climbs to
-# −614.
+# within about 3.5 (0-9 % of the steps beyond), but seed 2's sources reach 4-5.6 (28 % and 39 %),
+# online seed 3's 5.7 (56 %) and offline seed 4's 3.2 (46 %); offline seed 3's and online seed
+# 4's sources end at −1 343 and −1 342 with their means within 1.6 and 2.9 (an LSTM source can
+# stall unsaturated too), and their fresh targets still climb, to −614 and −684.
 # A target starts from a fresh policy, which is why every BNN+MLP and ME-TRPO transfer climbs
-# within two or three iterations even where its source did not: for these two methods the
+# within a few iterations (0-5) even where its source did not: for these two methods the
 # comparison measures a fresh search on the source's data more than a posterior carried over.
-# Their targets end saturated too (68-76 % of the steps), at a controller that reaches the new
+# Their targets end saturated too (67-76 % of the steps), at a controller that reaches the new
 # goal: saturation does not make a policy bad, it keeps it where it is. And a stalled run need
 # not be saturated: offline BNN+LSTM seed 1's target stays at −1 421 for its 15 iterations with
 # its means within 1.2 (its models agree with the real return, −1 392 to −1 416; the search
