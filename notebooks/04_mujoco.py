@@ -118,9 +118,9 @@ from rombrl_lite import analysis, plotting, set_threads
 from rombrl_lite.algorithms import Timer
 from rombrl_lite.config import ExperimentConfig, resolve
 from rombrl_lite.envs import get_task
-from rombrl_lite.experiment import make_algorithm
+from rombrl_lite.experiment import check_config, make_algorithm
 from rombrl_lite.plotting import mean_std_curve, method_label, method_style, save_figure
-from rombrl_lite.results import read_runs, write_csv
+from rombrl_lite.results import ConfigMismatch, check_same_config, read_runs, write_csv
 from rombrl_lite.rollout import simulate
 from rombrl_lite.sweep import sweep
 
@@ -814,13 +814,137 @@ for source, needed in required.items():
     assert not (needed and failed), f"10x claim vs {source} model-free fails on {failed}"
 
 # %% [markdown]
-# ## 6. `paper` and `quick` at equal x
-# **In the paper:** the appendix table's settings (docs/method.md §7.1), which `quick` shrinks.
-# Our own check: the first 10 outer iterations of the `paper` profile (2x1024 networks, the
-# paper's 10 000-step fit, 100 TRPO updates) for online BNN+MLP on Hopper and Half Cheetah, seeds
-# 0 and 1, beside `quick`: do the laptop runs tell the same story as the paper's settings at
-# equal data? The paper runs' summaries are read from `results/forward-paper` and drawn when
-# present. The rule, at the authors' reference x (10 000 and 20 000 training transitions):
+# ## 6. The forward figure at the paper's scale: the runs so far
+# **In the paper:** the forward-task figure of section 1, at the appendix table's settings
+# (`paper`: 2x1024 networks, the 10 000-step fit, 100 TRPO updates per iteration). The package's
+# own paper-profile runs of the 12 variants (`results/forward-paper/<task>/<method>/seed<N>`,
+# seeds 0-2, each to the reference point: 10 outer iterations, Ant 13) take 1-4 hours of one
+# core each, about 75 core-hours in all on a CPU without bf16 units, so they are run in pieces
+# across sessions (`--stop-at`; the schedule is in results/README.md). This section reads them
+# when the notebook runs at another profile; nothing is run. A run counts only if its
+# config.json is the paper profile's run as the package defines it now
+# (`results.check_same_config`), and it counts at the iterations it has. Section 2's rule,
+# fixed before the runs: a variant reproduces when the mean of its 3 seeds at the reference
+# point (20k training transitions, Ant the first iteration past 50k) is ≥ 0.8 of the authors'.
+# A variant with fewer than 3 seeds there gets no verdict yet.
+
+# %%
+PAPER_SEEDS = (0, 1, 2)
+paper_fw, not_counted = {}, []
+if profile != "paper":  # at paper, sections 1-2 are these runs
+    for task in tasks:
+        for method in MB:
+            for seed in PAPER_SEEDS:
+                folder = Path(results_dir) / "forward-paper" / task / method / f"seed{seed}"
+                if not (folder / "metrics.csv").exists():
+                    continue
+                record = check_config(ExperimentConfig(task, method, "paper", seed,
+                                                       experiment="forward-paper"))
+                try:
+                    check_same_config(folder, record)
+                except ConfigMismatch as err:
+                    not_counted.append(str(err))
+                    continue
+                paper_fw.setdefault((task, method), []).extend(
+                    read_runs({0: [folder]}).get(0, []))
+
+
+def paper_reference(task: str, method: str) -> dict:
+    """Per variant: the seeds that reach the reference point, their values there, the furthest
+    x any seed has, and the rule's verdict."""
+    at, group = REFERENCE_X.get(task, 20_000), paper_fw.get((task, method), [])
+    there = [v[0][0] for v in (analysis.values_at([rows], at) for rows in group)
+             if v[0] is not None]
+    authors = reference[task, method]["authors"]
+    mean = float(np.mean(there)) if there else math.nan
+    ratio = mean / authors if there and authors else math.nan
+    verdict = (f"pending ({len(there)} of {len(PAPER_SEEDS)} seeds there)"
+               if len(there) < len(PAPER_SEEDS) else
+               "reproduces" if ratio >= 0.8 else "short")
+    furthest = max((rows[-1]["train_transitions"] for rows in group), default=0)
+    return dict(task=task, method=method, seeds_started=len(group), seeds_at_reference=len(there),
+                furthest=furthest, ours=round(mean, 1), ours_std=round(analysis.seed_std(there), 1)
+                if there else math.nan, authors=authors, ratio=round(ratio, 2), verdict=verdict)
+
+
+paper_table = [paper_reference(t, m) for t in tasks for m in MB]
+for line in not_counted:
+    print("not counted:", line)
+if paper_fw:
+    write_csv(Path(out_dir) / "04_paper_fidelity.csv", paper_table)
+    cells = {(r["task"], r["method"]): (
+        f"{r['ours']} ± {r['ours_std']} / {r['authors']} = **{r['ratio']}** ({r['verdict']})"
+        if r["seeds_at_reference"] else
+        f"{r['seeds_started']} seed(s) started, furthest {r['furthest']:,}" if r["seeds_started"]
+        else "not started") for r in paper_table}
+    display(table(["task (reference point)"] + [label(m) for m in MB],
+                  [[f"{t} ({REFERENCE_X.get(t, 20_000):,})"] + [cells[t, m] for m in MB]
+                   for t in tasks]))
+    for verdict in ("reproduces", "short"):
+        names = [f"{r['task']}/{label(r['method'])} {r['ratio']}" for r in paper_table
+                 if r["verdict"] == verdict]
+        print(f"{verdict}: {len(names)} ({', '.join(names) or 'none'})")
+    print(f"no verdict yet: {sum(r['verdict'].startswith('pending') for r in paper_table)} of "
+          f"{len(paper_table)} variants")
+else:
+    print("no paper-profile forward runs under", Path(results_dir) / "forward-paper")
+
+# %% [markdown]
+# The figure, for the variants with paper runs: each seed a thin line in the variant's colour
+# and the mean of the iterations every seed has a thick one; quick's mean (section 1) in the
+# same colour, light and dash-dotted; the authors' points dotted with markers.
+
+# %%
+if paper_fw:
+    drawn = [t for t in tasks if any((t, m) in paper_fw for m in MB)]
+    fig, axes = plotting.panels(len(drawn))
+    for ax, task in zip(axes, drawn, strict=True):
+        for method in MB:
+            colour = method_style(method)["color"]
+            x, y = analysis.curve(runs[task, method])
+            ax.plot(x, y.mean(0), color=colour, lw=1.0, ls="-.", alpha=0.5,
+                    label=f"{label(method)}, quick (mean of {len(y)})")
+            if (task, method) not in paper_fw:
+                continue
+            group = paper_fw[task, method]
+            for rows in group:
+                x, y = analysis.curve([rows])
+                ax.plot(x, y[0], color=colour, lw=0.7, alpha=0.6)
+            x, y = analysis.curve(group)
+            ax.plot(x, y.mean(0), color=colour, lw=2.0, marker="o", ms=4,
+                    label=f"{label(method)}, paper ({len(group)} seed{'s' * (len(group) > 1)})")
+        xmax = 1.1 * max(REFERENCE_X.get(task, 20_000),
+                         max(rows[-1]["train_transitions"] for m in MB
+                             for rows in paper_fw.get((task, m), [])))
+        plotting.draw_reference(ax, "forward", task, only=set(MB), xmax=xmax)
+        ax.axvline(REFERENCE_X.get(task, 20_000), color="0.6", lw=0.8, ls=":")
+        ax.set(title=f"{task} at the paper profile", xlabel="real training transitions",
+               ylabel="evaluation return", xlim=(0, xmax))
+        ax.grid(alpha=0.3)
+    fig.suptitle("The forward figure at the paper's scale: the runs so far, beside quick",
+                 fontsize=11)
+    fig.tight_layout()
+    plotting.legend_below(fig, axes, VERSION_NOTE)
+    save_figure(fig, "04_model_based_paper", out_dir)
+    plt.show()
+
+# %% [markdown]
+# **What to notice.** The table is section 2's at the paper's settings: the 12 variants, each
+# with the seeds that have reached the reference point. On 2026-12-24 the campaign has begun
+# (online BNN+LSTM on Swimmer, seeds 0 and 1, two and one of their ten iterations) and no
+# variant has a verdict: read the "no verdict yet" line, and the thin lines, for where each run
+# stands. The vertical dotted line is the reference point; a run that stops short of it is
+# being resumed across sessions.
+
+# %% [markdown]
+# ### The paper table with its earlier defaults, beside quick
+# Before the paper profile took its speed defaults (counter-noise SGHMC, bf16 products where
+# the CPU has bf16 units) and the original code's remaining rules (docs/method.md §9), the
+# first 10 outer iterations of online BNN+MLP on Hopper and Half Cheetah, seeds 0 and 1, were
+# run at the paper table with the settings of then (their config.json names them as options;
+# `results/forward-paper-earlier-defaults`). They do not count for the figure above, but they
+# are the first look at the paper's settings: do the laptop runs tell the same story at equal
+# data? The rule, at the authors' reference x (10 000 and 20 000 training transitions):
 # `quick` and `paper` are *not distinguishable* where the difference of their means is within two
 # standard errors over the seeds (`analysis.compare`; with a single seed on either side the error
 # is unknown: then no verdict). With 2 paper seeds against 3 quick ones this is weak evidence
@@ -829,8 +953,8 @@ for source, needed in required.items():
 # %%
 paper_runs = {}
 for task in ("hopper", "half_cheetah"):
-    folders_ = [Path(results_dir) / "forward-paper" / task / "online_bnn_mlp" / f"seed{s}"
-                for s in (0, 1)]
+    folders_ = [Path(results_dir) / "forward-paper-earlier-defaults" / task / "online_bnn_mlp"
+                / f"seed{s}" for s in (0, 1)]
     found = [f for f in folders_ if (f / "metrics.csv").exists()]
     if found and task in tasks:
         paper_runs[task] = read_runs({task: found})[task]
@@ -854,7 +978,8 @@ for task, group in paper_runs.items():
               f"authors {theirs.get(at, math.nan):.0f}; paper − quick {diff:+.1f} "
               f"± {se:.1f} (SE): {verdict}")
 if not paper_runs:
-    print("no paper-profile runs under", Path(results_dir) / "forward-paper")
+    print("no earlier paper-profile runs under",
+          Path(results_dir) / "forward-paper-earlier-defaults")
 
 # %% [markdown]
 # The figure: online BNN+MLP in its colour, `quick` solid, `paper` dashed in a darker shade

@@ -301,7 +301,7 @@ def plot_pdf(tmp: Path, finished: Path) -> list[str]:
 # ---- helpers of the run-folder cases ------------------------------------------------------------
 #: A committed summary of another run (config.json and metrics.csv, no checkpoint.pt, no DONE).
 COMMITTED = (Path(__file__).resolve().parents[1] /
-             "results/forward-paper/hopper/online_bnn_mlp/seed0")
+             "results/forward-paper-earlier-defaults/hopper/online_bnn_mlp/seed0")
 
 
 def into(source: Callable[[Path, Path], Path], *names, extra=()):
