@@ -818,8 +818,8 @@ for source, needed in required.items():
 # **In the paper:** the forward-task figure of section 1, at the appendix table's settings
 # (`paper`: 2x1024 networks, the 10 000-step fit, 100 TRPO updates per iteration). The package's
 # own paper-profile runs of the 12 variants (`results/forward-paper/<task>/<method>/seed<N>`,
-# seeds 0-2, each to the reference point: 10 outer iterations, Ant 13) take 1-4 hours of one
-# core each, about 75 core-hours in all on a CPU without bf16 units, so they are run in pieces
+# seeds 0-2, each to the reference point: 10 outer iterations, Ant 13) take 1-5 hours of one
+# core each, 75-100 core-hours in all on a CPU without bf16 units, so they are run in pieces
 # across sessions (`--stop-at`; the schedule is in results/README.md). This section reads them
 # when the notebook runs at another profile; nothing is run. A run counts only if its
 # config.json is the paper profile's run as the package defines it now
@@ -891,8 +891,8 @@ else:
 
 # %% [markdown]
 # The figure, for the variants with paper runs: each seed a thin line in the variant's colour
-# and the mean of the iterations every seed has a thick one; quick's mean (section 1) in the
-# same colour, light and dash-dotted; the authors' points dotted with markers.
+# and the mean of the iterations every seed has a thick one with dots; quick's mean (section 1)
+# in the same colour, light and dash-dotted; the authors' points dotted with markers.
 
 # %%
 if paper_fw:
